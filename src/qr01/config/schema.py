@@ -1,0 +1,206 @@
+"""Typed, validated vehicle configuration.
+
+Every physical parameter of QR01 lives here with its unit in the field name. Frames:
+body FLU (x forward, y left, z up) with the origin at the centre of the four motors, unless a
+field says otherwise (the centre of mass follows from :mod:`qr01.design.mass`). The planar gear frame used by the thesis (ch. 3) has its origin on the
+servo axis, x to the vehicle's right and y up; see :mod:`qr01.design.linkage`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Vec3 = tuple[float, float, float]
+
+
+class _Section(BaseModel):
+    # Unknown keys are errors: a typo in a TOML file must not silently fall back to a default.
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class AddedPart(_Section):
+    """A part rigidly fixed to the body that is not in the thesis's Table 1.
+
+    Modelled as a solid box for its inertia (an estimate; the thesis gives no data).
+    """
+
+    name: str
+    mass_kg: float = Field(gt=0.0, le=1.0)
+    position_body_m: Vec3
+    size_m: Vec3
+
+
+class BodyConfig(_Section):
+    """Main body: one rigid link (thesis 4.2.3)."""
+
+    mass_source: Literal["table1", "thesis"] = Field(
+        "table1",
+        description="table1: the 20 rows of Table 1 (542.24 g); thesis: eq 36 (483 g).",
+    )
+    cad_origin_body_m: Vec3 = Field(
+        description="Position of Table 1's CAD origin in body FLU (m). The CAD axes are "
+        "x = body y (left), y = body z (up), z = body x (forward).",
+    )
+    added_parts: tuple[AddedPart, ...] = ()
+    collision_box_m: Vec3 = Field(description="Full size of the body collision box (m).")
+    footprint_m: float = Field(
+        gt=0.0,
+        le=2.0,
+        description="Worst-case planar footprint d of the thesis's envelope study (eq 1-9), "
+        "props included (m).",
+    )
+
+    @field_validator("collision_box_m")
+    @classmethod
+    def _positive_box(cls, v: Vec3) -> Vec3:
+        if min(v) <= 0.0:
+            raise ValueError(f"every side must be > 0 m, got {v}")
+        return v
+
+
+class GearConfig(_Section):
+    """Two-leg gear and its linkage (thesis 3.1-3.3).
+
+    Lengths in the planar gear frame: the servo axis is the origin, the leg pivots lie at
+    (+-pivot_spacing_m/2, pivot_height_m).
+    """
+
+    leg_m: float = Field(gt=0.0, le=1.0, description="Leg pivot to pad axis, l (m).")
+    pivot_spacing_m: float = Field(gt=0.0, le=1.0, description="Distance between pivots, b (m).")
+    pivot_height_m: float = Field(
+        ge=-0.5, le=0.5, description="Leg pivots above the servo axis (m); negative if below."
+    )
+    crank_m: float = Field(gt=0.0, le=0.5, description="Servo crank radius, x or c (m).")
+    coupler_m: float = Field(gt=0.0, le=0.5, description="Coupler link length, y (m).")
+    lever_m: float = Field(
+        gt=0.0, le=0.5, description="Leg pivot to coupler pin, along the leg, z or a (m)."
+    )
+    crank_at_zero: Literal["away_from_pivots", "toward_pivots"] = "away_from_pivots"
+    servo_axis_body_m: Vec3 = Field(description="Servo axis centre in body FLU (m).")
+    pad_length_m: float = Field(gt=0.0, le=1.0, description="Pad cylinder length along x (m).")
+    pad_radius_m: float = Field(gt=0.0, le=0.1, description="Pad cylinder radius (m).")
+    leg_radius_m: float = Field(gt=0.0, le=0.05, description="Leg strut radius (m).")
+    leg_mass_kg: float = Field(gt=0.0, le=1.0, description="One leg with its pad (kg).")
+    crank_mass_kg: float = Field(gt=0.0, le=0.5)
+    coupler_mass_kg: float = Field(gt=0.0, le=0.5)
+    pad_friction: float = Field(gt=0.0, le=5.0, description="Pad sliding friction coefficient.")
+
+    @model_validator(mode="after")
+    def _linkage_closes(self) -> GearConfig:
+        from qr01.design.linkage import LinkageGeometry, check_closes
+
+        problem = check_closes(LinkageGeometry.from_gear(self), math.radians(90.0))
+        if problem is not None:
+            raise ValueError(f"linkage does not close over the servo range: {problem}")
+        return self
+
+
+class ServoConfig(_Section):
+    """Hobby servo driving the crank (thesis 4.2.4.1, ch. 5)."""
+
+    range_deg: float = Field(90.0, gt=0.0, le=90.0, description="Travel each side of centre.")
+    speed_rad_s: float = Field(gt=0.0, le=50.0, description="Constant slew speed, SERVO_VEL.")
+    max_torque_nm: float = Field(gt=0.0, le=20.0, description="Stall torque (N m).")
+    position_gain_nm_per_rad: float = Field(gt=0.0, le=1000.0)
+    damping_nm_s_per_rad: float = Field(ge=0.0, le=100.0)
+    pwm_min_us: float = Field(1000.0, gt=0.0, lt=5000.0, description="Pulse at -90 deg.")
+    pwm_max_us: float = Field(2000.0, gt=0.0, lt=5000.0, description="Pulse at +90 deg.")
+    pwm_frame_hz: float = Field(50.0, gt=0.0, le=500.0)
+    gpio: int = Field(18, ge=0, le=40)
+
+    @model_validator(mode="after")
+    def _pulse_order(self) -> ServoConfig:
+        if self.pwm_max_us <= self.pwm_min_us:
+            raise ValueError(
+                f"pwm_max_us ({self.pwm_max_us}) must be greater than pwm_min_us "
+                f"({self.pwm_min_us})"
+            )
+        return self
+
+
+class ToFConfig(_Section):
+    """ST VL53L5CX multizone time-of-flight sensor, looking down (SPEC 5)."""
+
+    position_body_m: Vec3 = Field(description="Sensor optical centre in body FLU (m).")
+    yaw_deg: float = Field(
+        0.0, ge=-180.0, le=180.0, description="Rotation of the zone grid about body z."
+    )
+    fov_deg: float = Field(
+        45.0, gt=0.0, lt=180.0, description="Full square field of view (45 for the part)."
+    )
+    zones_per_side: int = Field(8, ge=2, le=16)
+    range_kind: Literal["radial", "depth"] = "radial"
+    min_range_m: float = Field(0.02, ge=0.0, le=10.0)
+    max_range_m: float = Field(4.0, gt=0.0, le=10.0)
+    gate_m: float = Field(3.5, gt=0.0, le=10.0, description="Thesis's extra range gate (m).")
+    rate_hz: float = Field(15.0, gt=0.0, le=60.0)
+    valid_status: tuple[int, ...] = (5, 9)
+    noise_sigma_m: float = Field(0.0, ge=0.0, le=1.0, description="Range noise at 0 m (m).")
+    noise_sigma_per_m: float = Field(0.0, ge=0.0, le=1.0, description="Noise growth per m.")
+    dropout_prob: float = Field(0.0, ge=0.0, le=1.0)
+    i2c_bus: int = Field(1, ge=0, le=20)
+    i2c_address: int = Field(0x29, ge=0x03, le=0x77)
+
+    @model_validator(mode="after")
+    def _range_order(self) -> ToFConfig:
+        if self.max_range_m <= self.min_range_m:
+            raise ValueError(
+                f"max_range_m ({self.max_range_m}) must exceed min_range_m ({self.min_range_m})"
+            )
+        return self
+
+
+class RotorConfig(_Section):
+    """One rotor: site in body FLU and spin direction seen from above."""
+
+    position_body_m: Vec3
+    spin: Literal["ccw", "cw"]
+
+
+class PropulsionConfig(_Section):
+    """Motors and propellers (quad-X, PX4 numbering)."""
+
+    rotors: tuple[RotorConfig, ...]
+    prop_diameter_m: float = Field(gt=0.0, le=1.0)
+    thrust_coeff_n_per_rad2_s2: float = Field(gt=0.0, le=1e-3, description="k_T (N/(rad/s)^2).")
+    moment_coeff_m: float = Field(gt=0.0, le=0.1, description="k_Q / k_T (m).")
+    max_motor_speed_rad_s: float = Field(gt=0.0, le=1e4)
+    min_motor_speed_rad_s: float = Field(ge=0.0, le=1e4)
+    time_constant_up_s: float = Field(gt=0.0, le=1.0)
+    time_constant_down_s: float = Field(gt=0.0, le=1.0)
+
+    @field_validator("rotors")
+    @classmethod
+    def _four_rotors(cls, v: tuple[RotorConfig, ...]) -> tuple[RotorConfig, ...]:
+        if len(v) != 4:
+            raise ValueError(f"a quad-X needs exactly 4 rotors, got {len(v)}")
+        if sum(r.spin == "ccw" for r in v) != 2:
+            raise ValueError("two rotors must spin ccw and two cw")
+        return v
+
+    @model_validator(mode="after")
+    def _speed_order(self) -> PropulsionConfig:
+        if self.max_motor_speed_rad_s <= self.min_motor_speed_rad_s:
+            raise ValueError("max_motor_speed_rad_s must exceed min_motor_speed_rad_s")
+        return self
+
+
+class DesignConfig(_Section):
+    """Targets of the design study."""
+
+    target_slope_deg: float = Field(25.0, gt=0.0, lt=90.0)
+
+
+class VehicleConfig(_Section):
+    """The whole vehicle: what `--config my.toml` loads."""
+
+    name: str = "qav250-qr01"
+    body: BodyConfig
+    gear: GearConfig
+    servo: ServoConfig
+    tof: ToFConfig
+    propulsion: PropulsionConfig
+    design: DesignConfig = DesignConfig()

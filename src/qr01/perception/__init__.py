@@ -1,0 +1,1 @@
+"""qr01.perception."""
