@@ -2,8 +2,9 @@
 
 Every physical parameter of QR01 lives here with its unit in the field name. Frames:
 body FLU (x forward, y left, z up) with the origin at the centre of the four motors, unless a
-field says otherwise (the centre of mass follows from :mod:`qr01.design.mass`). The planar gear frame used by the thesis (ch. 3) has its origin on the
-servo axis, x to the vehicle's right and y up; see :mod:`qr01.design.linkage`.
+field says otherwise (the centre of mass follows from :mod:`qr01.design.mass`). The planar
+gear frame used by the thesis (ch. 3) has its origin on the servo axis, x to the vehicle's
+right and y up; see :mod:`qr01.design.linkage`.
 """
 
 from __future__ import annotations
@@ -106,6 +107,9 @@ class ServoConfig(_Section):
     max_torque_nm: float = Field(gt=0.0, le=20.0, description="Stall torque (N m).")
     position_gain_nm_per_rad: float = Field(gt=0.0, le=1000.0)
     damping_nm_s_per_rad: float = Field(ge=0.0, le=100.0)
+    armature_kgm2: float = Field(
+        gt=0.0, le=1.0, description="Gearbox inertia reflected to the output shaft (kg m^2)."
+    )
     pwm_min_us: float = Field(1000.0, gt=0.0, lt=5000.0, description="Pulse at -90 deg.")
     pwm_max_us: float = Field(2000.0, gt=0.0, lt=5000.0, description="Pulse at +90 deg.")
     pwm_frame_hz: float = Field(50.0, gt=0.0, le=500.0)
@@ -188,6 +192,31 @@ class PropulsionConfig(_Section):
         return self
 
 
+class AeroConfig(_Section):
+    """Aerodynamic drag of the whole vehicle, applied at the body's centre of mass.
+
+    F = -linear * v_rel - quadratic * |v_rel| v_rel, with v_rel the air-relative velocity.
+    The linear term stands for rotor (induced) drag, the quadratic one for the airframe.
+    """
+
+    drag_linear_n_s_per_m: float = Field(0.08, ge=0.0, le=10.0)
+    drag_quadratic_n_s2_per_m2: float = Field(0.012, ge=0.0, le=10.0)
+
+
+class SimConfig(_Section):
+    """Physics settings of the MuJoCo model."""
+
+    timestep_s: float = Field(0.002, gt=0.0, le=0.01, description="Physics step (s).")
+    gear: Literal["linkage", "kinematic"] = "linkage"
+    leg_position_gain_nm_per_rad: float = Field(
+        40.0, gt=0.0, le=1e4, description="Stiff leg loop of the kinematic gear (N m/rad)."
+    )
+    joint_damping_nm_s_per_rad: float = Field(0.002, ge=0.0, le=10.0)
+    joint_armature_kgm2: float = Field(1e-5, ge=0.0, le=1.0)
+    ground_friction: float = Field(1.0, gt=0.0, le=5.0)
+    plane_friction: float = Field(1.0, gt=0.0, le=5.0)
+
+
 class DesignConfig(_Section):
     """Targets of the design study."""
 
@@ -203,4 +232,6 @@ class VehicleConfig(_Section):
     servo: ServoConfig
     tof: ToFConfig
     propulsion: PropulsionConfig
+    aero: AeroConfig = AeroConfig()
+    sim: SimConfig = SimConfig()
     design: DesignConfig = DesignConfig()

@@ -353,7 +353,9 @@ def family(
     """The one-parameter family of eq 16 (Fig. 27): coupler y and lever z against crank x.
 
     Closed form of the positive-length ("orange") branch: with p = x - b/2 - d and
-    q = b/2 + x, sqrt(y^2 - d^2) = (d^2 - q^2 - p^2) / (2 p) and z = d + sqrt(y^2 - q^2).
+    q = b/2 + x, eq 16 gives y cos(alpha) = sqrt(y^2 - d^2) = (d^2 - q^2 - p^2) / (2 p), and
+    z follows from its first line, z = y cos(alpha) + x - b/2 (taking z from the last line
+    instead would keep a root that squaring introduced).
 
     Returns
     -------
@@ -366,8 +368,8 @@ def family(
     with np.errstate(divide="ignore", invalid="ignore"):
         root = (d * d - q * q - p * p) / (2.0 * p)
         y = np.sqrt(d * d + root * root)
-        z = d + np.sqrt(y * y - q * q)
-    ok = (root >= 0.0) & (z > 0.0) & np.isfinite(y)
+        z = root + x - half
+    ok = (root >= 0.0) & (z > 0.0) & (y > q) & np.isfinite(y)
     return np.where(ok, y, np.nan), np.where(ok, z, np.nan)
 
 
@@ -402,6 +404,7 @@ def solve_eq16(
         y = float(coupler_m)  # type: ignore[arg-type]
         if y <= q:
             raise ValueError(f"coupler_m must exceed pivot_spacing_m/2 + crank_m = {q:.6f} m")
+
         # z(d) from eq 3-4, then eq 1-2 must hold: (z + b/2 - x)^2 + d^2 = y^2
         def gap(d_: float) -> float:
             z_ = d_ + math.sqrt(y * y - q * q)
