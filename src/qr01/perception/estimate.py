@@ -1,0 +1,133 @@
+"""The whole perception path: one ToF frame to one landing-plane estimate (thesis 4.2.5.1-3).
+
+frame -> zone validity (status, range limits, 3.5 m gate) -> leg shadows at the servo angle
+(cached) -> 3-D points in body FLU -> plane fit (robust or the thesis's SVD) -> slope, aspect,
+distance, the thesis's sigma and tau, and their uncertainty. It never raises on bad data: every
+failure is a :class:`~qr01.perception.plane.PlaneEstimate` with ``valid=False`` and a reason.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qr01.perception.plane import PlaneEstimate, fit_points
+from qr01.perception.shadows import shadow_mask
+from qr01.perception.validity import describe_reasons, zone_validity
+
+if TYPE_CHECKING:
+    from qr01.config.schema import VehicleConfig
+    from qr01.perception.frame import ToFFrame
+    from qr01.perception.zones import ZoneGeometry
+
+__all__ = ["Method", "estimate_plane", "up_in_body"]
+
+Method = Literal["robust", "svd"]
+
+_BODY_UP = np.array([0.0, 0.0, 1.0])
+_BODY_UP.setflags(write=False)
+
+
+def up_in_body(attitude: ArrayLike | None) -> NDArray[np.float64] | None:
+    """World up (+z, ENU) expressed in the body frame; None if it is not finite.
+
+    Parameters
+    ----------
+    attitude : array_like or None
+        Body-to-world rotation: a quaternion (w, x, y, z), shape (4,), or a rotation matrix,
+        shape (3, 3), with ``v_world = R @ v_body``. None: body +z.
+
+    Raises
+    ------
+    ValueError
+        If ``attitude`` has another shape (a programming error, not a sensor glitch).
+    """
+    if attitude is None:
+        return _BODY_UP
+    a = np.asarray(attitude, dtype=float)
+    if a.shape == (4,):
+        norm = float(np.linalg.norm(a))
+        if not (math.isfinite(norm) and norm > 0.0):
+            return None
+        w, x, y, z = a / norm
+        # third row of R(q): world z seen from the body
+        up = np.array([2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)])
+    elif a.shape == (3, 3):
+        up = a[2].copy()
+    else:
+        raise ValueError(
+            f"attitude must be a quaternion (w, x, y, z) of shape (4,) or a rotation matrix of "
+            f"shape (3, 3), got shape {a.shape}"
+        )
+    norm = float(np.linalg.norm(up))
+    return up / norm if math.isfinite(norm) and norm > 0.0 else None
+
+
+def estimate_plane(
+    frame: ToFFrame,
+    geometry: ZoneGeometry,
+    cfg: VehicleConfig,
+    servo_rad: float | None = None,
+    method: Method = "robust",
+    attitude: ArrayLike | None = None,
+    *,
+    rng: np.random.Generator | None = None,
+    seed: int = 0,
+) -> PlaneEstimate:
+    """Landing plane from one ToF frame, in body FLU; never raises on bad data.
+
+    Parameters
+    ----------
+    frame : ToFFrame
+        Driver-order frame.
+    geometry : ZoneGeometry
+        Zone rays for ``cfg.tof`` (build once with :meth:`ZoneGeometry.from_config`).
+    cfg : VehicleConfig
+        Uses ``tof`` (validity), ``gear`` and ``servo`` (shadows).
+    servo_rad : float, optional
+        Current servo angle (rad) to mask zones hidden by the legs; None masks nothing.
+    method : {"robust", "svd"}
+        The robust LMedS + least-squares fit, or the thesis's plain SVD.
+    attitude : array_like, optional
+        Body-to-world rotation (quaternion w, x, y, z or 3x3 matrix): slope and aspect are then
+        measured from world up instead of body +z. Everything else stays in the body frame.
+    rng : numpy.random.Generator, optional
+        Fresh hypotheses for the robust fit; default: the fixed table of ``seed``.
+    seed : int
+        Seed of the robust fit's hypothesis table.
+
+    Returns
+    -------
+    PlaneEstimate
+        ``inliers`` and ``zone_reasons`` are per zone, driver order.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``method`` or a malformed ``attitude`` shape (programming errors).
+    """
+    if method not in ("robust", "svd"):
+        raise ValueError(f"method must be 'robust' or 'svd', got {method!r}")
+    n = geometry.n_zones
+    if frame.reason is not None or frame.n_zones != n:
+        why = frame.reason or f"frame has {frame.n_zones} zones, geometry {n}"
+        reasons = zone_validity(frame, cfg.tof).reasons if frame.n_zones == n else None
+        return PlaneEstimate.no_estimate(f"bad frame: {why}", zone_reasons=reasons, method=method)
+    shadow = None if servo_rad is None else shadow_mask(cfg, servo_rad)
+    mask, reasons = zone_validity(frame, cfg.tof, shadow)
+    k = int(np.count_nonzero(mask))
+    if k < 3:
+        why = f"fewer than 3 valid zones ({k}; rejected: {describe_reasons(reasons)})"
+        return PlaneEstimate.no_estimate(
+            why, n_valid=k, inliers=mask, zone_reasons=reasons, method=method
+        )
+    up = up_in_body(attitude)
+    if up is None:
+        return PlaneEstimate.no_estimate(
+            "attitude is not finite", n_valid=k, inliers=mask, zone_reasons=reasons, method=method
+        )
+    points = geometry.points_body(frame.distance_mm[mask] * 1e-3, mask)
+    return fit_points(points, geometry.origin_body_m, up, method, mask, reasons, rng=rng, seed=seed)

@@ -1,0 +1,612 @@
+"""Plane fitting: the thesis's centroid + SVD least squares and a robust LMedS + refit.
+
+Least squares (thesis 4.2.5.2, eq 44-48): subtract the centroid, take the SVD of the N x 3
+matrix of centred points; the normal is the right singular vector of the *smallest* singular
+value (the thesis says "the 3 smallest singular values"; it means that vector) and the centroid
+is a point of the plane. This minimises the sum of squared perpendicular distances (total least
+squares) and is optimal for independent isotropic Gaussian noise.
+
+Robust fit (for zones that see the floor beyond the plane's edge, a leg, or multipath):
+
+1. Least median of squares (LMedS, Rousseeuw 1984) over a fixed number of random 3-point
+   hypotheses, all scored at once as one (H, N) residual matrix: the plane whose h-th smallest
+   squared residual is least, h = floor((N + 4) / 2). It needs no threshold and tolerates up
+   to half the points being outliers.
+2. Rousseeuw's scale estimate from that median, sigma = 1.4826 (1 + 5 / (N - 3)) sqrt(med),
+   and inliers |r| <= 2.5 sigma (never below ``threshold_floor_m``, so that noise-free data keep
+   every point).
+3. Least-squares refit (the SVD above) on the inliers, then ``refits`` rounds of: inliers
+   |r| <= 3 sigma_rms of the current inliers, refit.
+
+On clean data step 3 keeps nearly every point, so the result is the SVD fit's (the benchmark
+shows the error within a few per cent of it); with outliers the least-squares step only sees
+the inliers. The hypotheses come from a numpy Generator: pass ``rng`` for fresh draws, or a
+``seed`` (default 0) to use a table drawn once per seed, so the same frame always gives the
+same estimate and no Generator is built per frame.
+
+Uncertainty (SPEC 9): with perpendicular noise sigma and in-plane scatter variances
+lambda_k = S_k^2 / N along the in-plane singular vectors v_k, to first order
+cov(n) = sigma^2 / N (v1 v1^T / lambda_1 + v2 v2^T / lambda_2) = sigma^2 sum_k v_k v_k^T / S_k^2,
+with sigma^2 estimated from the residuals as sum r^2 / (N - 3). Slope and aspect variances
+follow by the chain rule (derivatives along v1 and v2 by central differences).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "MIN_ROBUST_POINTS",
+    "PlaneEstimate",
+    "fit_plane_robust",
+    "fit_plane_svd",
+    "fit_points",
+    "plane_angles",
+]
+
+#: Below this many points the robust fit cannot tell outliers apart: it returns the LS fit.
+MIN_ROBUST_POINTS = 6
+#: Number of 3-point hypotheses of the robust fit.
+DEFAULT_HYPOTHESES = 64
+#: Smallest inlier threshold (m): the driver's 1 mm quantisation and a margin.
+DEFAULT_THRESHOLD_FLOOR_M = 0.003
+#: Collinearity: second singular value below this fraction of the first.
+_COLLINEAR_RATIO = 1e-6
+#: Below this slope (rad) the aspect is undefined and reported as 0.
+_LEVEL_RAD = 1e-9
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
+_UP = np.array([0.0, 0.0, 1.0])
+_UP.setflags(write=False)
+
+
+@dataclass(frozen=True, eq=False)
+class PlaneEstimate:
+    """A landing-plane estimate in body FLU, or "no estimate" with a reason.
+
+    All angles are degrees; lengths m. When ``valid`` is False the floats are NaN, the vectors
+    NaN and ``reason`` says why; the counts and masks are still filled.
+
+    Attributes
+    ----------
+    valid : bool
+    reason : str or None
+        None when valid.
+    normal : ndarray, shape (3,)
+        Unit normal (body frame), pointing from the plane toward the sensor.
+    point : ndarray, shape (3,)
+        A point of the plane: the centroid of the points used (body frame, m).
+    distance_m : float
+        Perpendicular distance from the sensor origin to the plane (m), > 0.
+    slope_deg : float
+        Angle between the normal and "up": body +z, or world up when an attitude was given.
+    aspect_deg : float
+        Downhill direction in the body frame, from +x toward +y, in [0, 360); 0 for a level
+        plane.
+    sigma_deg, tau_deg : float
+        The thesis's orientation and inclination (eq 49-50), sigma = atan2(a, b) and
+        tau = -atan2(b, -c), from the normal (a, b, c) pointing *away* from the sensor (the
+        thesis's sign: level ground gives tau = 0), in the body frame; sigma is 0 for a level
+        plane, where eq 49 is undefined.
+    rms_m : float
+        RMS perpendicular residual of the points used (m).
+    noise_m : float
+        Estimated perpendicular noise sigma, sqrt(sum r^2 / (N - 3)) (m); 0 when N = 3.
+    n_valid : int
+        Points offered to the fit (valid, unshadowed zones).
+    n_inliers : int
+        Points the final least-squares step used (= n_valid for the SVD method).
+    normal_cov : ndarray, shape (3, 3)
+        First-order covariance of the normal (SPEC 9).
+    slope_aspect_cov_deg2 : ndarray, shape (2, 2)
+        First-order covariance of (slope, aspect) (deg^2).
+    slope_std_deg, aspect_std_deg : float
+        Their 1-sigma (deg); the aspect's is capped at 180 deg (undefined near level).
+    inliers : ndarray of bool, shape (N,) or (n_zones,)
+        Points used by the final fit: per input point for the fit functions, per zone (driver
+        order) from :func:`qr01.perception.estimate.estimate_plane`.
+    zone_reasons : ndarray of uint8, shape (n_zones,) or None
+        :class:`~qr01.perception.validity.ZoneReason` per zone (estimate_plane only).
+    method : str
+        ``"svd"`` or ``"robust"``.
+    """
+
+    valid: bool
+    reason: str | None
+    normal: NDArray[np.float64]
+    point: NDArray[np.float64]
+    distance_m: float
+    slope_deg: float
+    aspect_deg: float
+    sigma_deg: float
+    tau_deg: float
+    rms_m: float
+    noise_m: float
+    n_valid: int
+    n_inliers: int
+    normal_cov: NDArray[np.float64]
+    slope_aspect_cov_deg2: NDArray[np.float64]
+    slope_std_deg: float
+    aspect_std_deg: float
+    inliers: NDArray[np.bool_]
+    zone_reasons: NDArray[np.uint8] | None = None
+    method: str = "svd"
+
+    @classmethod
+    def no_estimate(
+        cls,
+        reason: str,
+        *,
+        n_valid: int = 0,
+        inliers: NDArray[np.bool_] | None = None,
+        zone_reasons: NDArray[np.uint8] | None = None,
+        method: str = "svd",
+    ) -> PlaneEstimate:
+        """A "no estimate" result carrying ``reason``."""
+        nan = math.nan
+        return cls(
+            valid=False,
+            reason=reason,
+            normal=_NAN3,
+            point=_NAN3,
+            distance_m=nan,
+            slope_deg=nan,
+            aspect_deg=nan,
+            sigma_deg=nan,
+            tau_deg=nan,
+            rms_m=nan,
+            noise_m=nan,
+            n_valid=int(n_valid),
+            n_inliers=0,
+            normal_cov=np.full((3, 3), nan),
+            slope_aspect_cov_deg2=np.full((2, 2), nan),
+            slope_std_deg=nan,
+            aspect_std_deg=nan,
+            inliers=np.zeros(0, bool) if inliers is None else inliers,
+            zone_reasons=zone_reasons,
+            method=method,
+        )
+
+    def to_json_dict(self) -> dict[str, object]:
+        """JSON-ready summary (NaN as None): the keys ``qr01 perceive --json`` prints."""
+
+        def num(v: float) -> float | None:
+            return None if not math.isfinite(v) else float(v)
+
+        def vec(v: NDArray) -> list[float | None] | None:
+            return None if not np.all(np.isfinite(v)) else [float(x) for x in v]
+
+        out: dict[str, object] = {"valid": self.valid}
+        if not self.valid:
+            out["reason"] = self.reason
+        out.update(
+            {
+                "slope_deg": num(self.slope_deg),
+                "aspect_deg": num(self.aspect_deg),
+                "distance_m": num(self.distance_m),
+                "normal": vec(self.normal),
+                "point_m": vec(self.point),
+                "n_valid": self.n_valid,
+                "n_inliers": self.n_inliers,
+                "rms_m": num(self.rms_m),
+                "noise_m": num(self.noise_m),
+                "slope_std_deg": num(self.slope_std_deg),
+                "aspect_std_deg": num(self.aspect_std_deg),
+                "sigma_deg": num(self.sigma_deg),
+                "tau_deg": num(self.tau_deg),
+                "method": self.method,
+            }
+        )
+        return out
+
+
+# ---------------------------------------------------------------- angles
+
+
+def plane_angles(
+    normals: NDArray[np.float64], up: NDArray[np.float64] = _UP
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Slope and aspect (rad) of unit normals pointing toward the sensor.
+
+    Parameters
+    ----------
+    normals : ndarray, shape (..., 3)
+        Unit normals in the body frame.
+    up : ndarray, shape (3,)
+        Unit "up" in the body frame (body +z, or world up seen from the body).
+
+    Returns
+    -------
+    slope, aspect : ndarray, shape (...)
+        slope in [0, pi]; aspect in [0, 2 pi): azimuth in the body x-y plane, from +x toward
+        +y, of the steepest-descent direction ``(up . n) n - up``; 0 where slope < 1e-9.
+    """
+    cos_s = normals @ up
+    down = cos_s[..., None] * normals - up  # steepest descent; |down| = sin(slope)
+    slope = np.arctan2(np.linalg.norm(down, axis=-1), cos_s)
+    aspect = np.mod(np.arctan2(down[..., 1], down[..., 0]), 2.0 * math.pi)
+    return slope, np.where(slope < _LEVEL_RAD, 0.0, aspect)
+
+
+def _angles_with_cov(
+    n: NDArray, vt: NDArray, w: NDArray, up: NDArray
+) -> tuple[float, float, NDArray]:
+    """Slope, aspect (rad) of one normal and their first-order 2x2 covariance (rad^2).
+
+    With d = (u.n) n - u the steepest-descent vector (|d| = sin s) and a perturbation dn
+    tangent to the plane: ds = (d / |d|) . dn, and for aspect = atan2(d_y, d_x) with
+    J = (-d_y, d_x, 0) / (d_x^2 + d_y^2): da = ((J . n) u + (u . n) J) . dn. The normal's
+    covariance is sum_k w_k v_k v_k^T (module doc), so each variance is sum_k w_k (g . v_k)^2.
+    Scalar float arithmetic: for one 3-vector it is several times faster than numpy calls.
+    """
+    nx, ny, nz = (float(x) for x in n)
+    ux, uy, uz = (float(x) for x in up)
+    c = nx * ux + ny * uy + nz * uz
+    dx, dy, dz = c * nx - ux, c * ny - uy, c * nz - uz
+    sin_s = math.sqrt(dx * dx + dy * dy + dz * dz)
+    slope = math.atan2(sin_s, c)
+    v1, v2 = vt[0].tolist(), vt[1].tolist()
+    w1, w2 = float(w[0]), float(w[1])
+    rho2 = dx * dx + dy * dy
+    if slope < _LEVEL_RAD or rho2 <= 1e-300:
+        # level: aspect undefined, slope error is the tilt noise along the worse axis
+        big = max(w1, w2)
+        return slope, 0.0, np.array([[big, 0.0], [0.0, math.inf]])
+    gs = (dx / sin_s, dy / sin_s, dz / sin_s)
+    jx, jy = -dy / rho2, dx / rho2
+    jn = jx * nx + jy * ny
+    ga = (jn * ux + c * jx, jn * uy + c * jy, jn * uz)
+    s1 = gs[0] * v1[0] + gs[1] * v1[1] + gs[2] * v1[2]
+    s2 = gs[0] * v2[0] + gs[1] * v2[1] + gs[2] * v2[2]
+    a1 = ga[0] * v1[0] + ga[1] * v1[1] + ga[2] * v1[2]
+    a2 = ga[0] * v2[0] + ga[1] * v2[1] + ga[2] * v2[2]
+    ss = w1 * s1 * s1 + w2 * s2 * s2
+    sa = w1 * s1 * a1 + w2 * s2 * a2
+    aa = w1 * a1 * a1 + w2 * a2 * a2
+    aspect = math.atan2(dy, dx) % (2.0 * math.pi)
+    return slope, aspect, np.array([[ss, sa], [sa, aa]])
+
+
+# ---------------------------------------------------------------- least squares
+
+
+def _svd(points: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Centroid (3,), singular values (3,) and right singular vectors (3, 3) (eq 44-48)."""
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    # LAPACK's SVD can loop forever on inf/NaN (overflowing inputs): never hand it one
+    if not np.isfinite(centred).all():
+        return centroid, np.full(3, np.nan), np.full((3, 3), np.nan)
+    try:
+        _, s, vt = np.linalg.svd(centred, full_matrices=False)
+    except np.linalg.LinAlgError:
+        return centroid, np.full(3, np.nan), np.full((3, 3), np.nan)
+    return centroid, s, vt
+
+
+def _finalise(
+    points: NDArray,
+    inl: NDArray[np.bool_],
+    fit: tuple[NDArray, NDArray, NDArray],
+    origin: NDArray,
+    up: NDArray,
+    method: str,
+    inliers_out: NDArray[np.bool_],
+    zone_reasons: NDArray[np.uint8] | None,
+) -> PlaneEstimate:
+    """Orient the normal, derive every output field, or say why there is no estimate."""
+    centroid, s, vt = fit
+    k = len(points)
+    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(centroid))):
+        return PlaneEstimate.no_estimate(
+            "fit failed (numerical overflow)",
+            n_valid=k,
+            inliers=inliers_out,
+            zone_reasons=zone_reasons,
+            method=method,
+        )
+    if not s[0] > 0.0 or s[1] <= _COLLINEAR_RATIO * s[0]:
+        why = "points coincide" if not s[0] > 0.0 else "points are collinear"
+        return PlaneEstimate.no_estimate(
+            why, n_valid=k, inliers=inliers_out, zone_reasons=zone_reasons, method=method
+        )
+    n = vt[2]
+    dist = float(n @ (origin - centroid))
+    if dist < 0.0:
+        n, dist = -n, -dist
+    if dist <= 1e-9:
+        return PlaneEstimate.no_estimate(
+            "plane passes through the sensor",
+            n_valid=k,
+            inliers=inliers_out,
+            zone_reasons=zone_reasons,
+            method=method,
+        )
+    m = int(np.count_nonzero(inl))
+    used = points if m == k else points[inl]
+    resid = (used - centroid) @ n
+    ss = float(resid @ resid)
+    noise2 = ss / (m - 3) if m > 3 else 0.0
+    w = noise2 / np.maximum(s[:2] ** 2, 1e-300)  # sigma^2 / S_k^2 (SPEC 9)
+    slope, aspect, sa_cov = _angles_with_cov(n, vt, w, up)
+    sa_cov = sa_cov * _DEG2
+    a, b, c = (-n).tolist()  # thesis's normal points away from the sensor (class doc)
+    return PlaneEstimate(
+        valid=True,
+        reason=None,
+        normal=n,
+        point=centroid,
+        distance_m=dist,
+        slope_deg=math.degrees(slope),
+        aspect_deg=math.degrees(aspect),
+        sigma_deg=0.0 if slope < _LEVEL_RAD else math.degrees(math.atan2(a, b)),
+        tau_deg=math.degrees(-math.atan2(b, -c)),
+        rms_m=math.sqrt(ss / m),
+        noise_m=math.sqrt(noise2),
+        n_valid=k,
+        n_inliers=m,
+        normal_cov=(vt[:2].T * w) @ vt[:2],
+        slope_aspect_cov_deg2=sa_cov,
+        slope_std_deg=math.sqrt(max(float(sa_cov[0, 0]), 0.0)),
+        aspect_std_deg=min(math.sqrt(max(float(sa_cov[1, 1]), 0.0)), 180.0),
+        inliers=inliers_out,
+        zone_reasons=zone_reasons,
+        method=method,
+    )
+
+
+_DEG2 = math.degrees(1.0) ** 2
+
+
+def _prepare(
+    points: ArrayLike, origin: ArrayLike | None, up: ArrayLike | None
+) -> tuple[NDArray, NDArray, NDArray, NDArray] | str:
+    """(points (N, 3), finite-row mask (N,), origin (3,), unit up (3,)), or why not."""
+    try:
+        p = np.asarray(points, dtype=float)
+        o = np.zeros(3) if origin is None else np.asarray(origin, dtype=float)
+        u = _UP if up is None else np.asarray(up, dtype=float)
+    except (TypeError, ValueError):
+        return "points, origin and up must be numeric"
+    if p.ndim != 2 or p.shape[1] != 3:
+        return f"points must have shape (N, 3), got {p.shape}"
+    if o.shape != (3,) or not np.all(np.isfinite(o)):
+        return "origin must be 3 finite numbers"
+    norm_u = float(np.linalg.norm(u)) if u.shape == (3,) else math.nan
+    if not (math.isfinite(norm_u) and norm_u > 0.0):
+        return "up must be a finite non-zero 3-vector"
+    return p, np.all(np.isfinite(p), axis=1), o, u / norm_u
+
+
+def _fit_checked(
+    points: ArrayLike,
+    origin: ArrayLike | None,
+    up: ArrayLike | None,
+    method: str,
+    robust: dict[str, object],
+) -> PlaneEstimate:
+    """Validate raw inputs, drop non-finite rows, fit, and report inliers per input row."""
+    # huge but finite inputs may overflow: that is a failed fit, reported, not a warning
+    with np.errstate(all="ignore"):
+        return _fit_checked_quiet(points, origin, up, method, robust)
+
+
+def _fit_checked_quiet(
+    points: ArrayLike,
+    origin: ArrayLike | None,
+    up: ArrayLike | None,
+    method: str,
+    robust: dict[str, object],
+) -> PlaneEstimate:
+    prep = _prepare(points, origin, up)
+    if isinstance(prep, str):
+        return PlaneEstimate.no_estimate(prep, method=method)
+    p, finite, o, u = prep
+    k = int(np.count_nonzero(finite))
+    if k < 3:
+        return PlaneEstimate.no_estimate(
+            f"fewer than 3 valid points ({k})", n_valid=k, inliers=finite, method=method
+        )
+    scatter = None if k == len(p) else finite
+    return fit_points(p[finite] if scatter is not None else p, o, u, method, scatter, **robust)
+
+
+def fit_points(
+    points: NDArray[np.float64],
+    origin: NDArray[np.float64],
+    up: NDArray[np.float64],
+    method: str,
+    scatter: NDArray[np.bool_] | None = None,
+    zone_reasons: NDArray[np.uint8] | None = None,
+    *,
+    rng: np.random.Generator | None = None,
+    seed: int = 0,
+    n_hypotheses: int = DEFAULT_HYPOTHESES,
+    threshold_floor_m: float = DEFAULT_THRESHOLD_FLOOR_M,
+    refits: int = 2,
+) -> PlaneEstimate:
+    """Fit already-checked points (k >= 3, finite) without re-validating them (fast path).
+
+    ``scatter`` (bool, shape (n,), k True entries) maps the points back to n slots (the zones)
+    for the ``inliers`` mask; None keeps it per point. See :func:`fit_plane_robust`.
+    """
+    if method == "robust":
+        inl, fit = _robust(points, rng, seed, n_hypotheses, threshold_floor_m, refits)
+    else:
+        inl, fit = np.ones(len(points), dtype=bool), _svd(points)
+    if scatter is None:
+        out = inl
+    else:
+        out = np.zeros(scatter.shape, dtype=bool)
+        out[scatter] = inl
+    return _finalise(points, inl, fit, origin, up, method, out, zone_reasons)
+
+
+def fit_plane_svd(
+    points: ArrayLike, *, origin: ArrayLike | None = None, up: ArrayLike | None = None
+) -> PlaneEstimate:
+    """Least-squares plane through points: centroid + SVD (thesis eq 44-48); never raises.
+
+    Parameters
+    ----------
+    points : array_like, shape (N, 3)
+        Points (m) in the frame of ``origin`` and ``up`` (body FLU in the pipeline). Rows with
+        a NaN or infinity are ignored.
+    origin : array_like, shape (3,), optional
+        Sensor position (default the frame origin): orients the normal, gives ``distance_m``.
+    up : array_like, shape (3,), optional
+        Direction slope is measured from (default +z).
+
+    Returns
+    -------
+    PlaneEstimate
+        ``valid=False`` with a reason for fewer than 3 finite points, coincident or
+        collinear points, a plane through the sensor, or malformed arguments. ``inliers`` is
+        per input row.
+    """
+    return _fit_checked(points, origin, up, "svd", {})
+
+
+# ---------------------------------------------------------------- robust
+
+
+@lru_cache(maxsize=8)
+def _hypothesis_table(seed: int, n_hypotheses: int) -> NDArray[np.float64]:
+    """Uniform draws (H, 3) in [0, 1), one table per seed: the 3-point samples of LMedS."""
+    table = np.random.default_rng(seed).random((n_hypotheses, 3))
+    table.setflags(write=False)
+    return table
+
+
+def _triplets(u: NDArray[np.float64], n: int) -> NDArray[np.intp]:
+    """Three distinct indices in [0, n) per row of uniforms ``u`` (H, 3), vectorised."""
+    i0 = (u[:, 0] * n).astype(np.intp)
+    i1 = (u[:, 1] * (n - 1)).astype(np.intp)
+    i1 += i1 >= i0
+    lo, hi = np.minimum(i0, i1), np.maximum(i0, i1)
+    i2 = (u[:, 2] * (n - 2)).astype(np.intp)
+    i2 += i2 >= lo
+    i2 += i2 >= hi
+    return np.stack([i0, i1, i2], axis=1)
+
+
+_YZX = np.array([1, 2, 0])
+_ZXY = np.array([2, 0, 1])
+
+
+@lru_cache(maxsize=512)
+def _table_triplets(seed: int, n_hypotheses: int, n: int) -> NDArray[np.intp]:
+    # the seed's table gives the same triplets for every frame with n points: cache them
+    t = _triplets(_hypothesis_table(seed, n_hypotheses), n)
+    t.setflags(write=False)
+    return t
+
+
+def _lmeds(p: NDArray, idx: NDArray[np.intp]) -> tuple[NDArray, float] | None:
+    """Best LMedS hypothesis: its absolute residuals over all points (N,) and its median r^2."""
+    n = len(p)
+    tri = p[idx]  # (H, 3 points, 3 coordinates)
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    # cross product by index permutation: np.cross costs ~15 us of axis handling here
+    nrm = e1[:, _YZX] * e2[:, _ZXY] - e1[:, _ZXY] * e2[:, _YZX]
+    length = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+    ok = length > 1e-12  # m^2: a degenerate (collinear) triplet has no plane
+    if not ok.any():
+        return None
+    nrm /= np.where(ok, length, 1.0)[:, None]
+    resid = np.abs(nrm @ p.T - np.einsum("ij,ij->i", tri[:, 0], nrm)[:, None])  # (H, N)
+    h = min((n + 4) // 2, n - 1)  # Rousseeuw's h = floor((N + p + 1) / 2), p = 3
+    kth = np.partition(resid, h - 1, axis=1)[:, h - 1]
+    kth[~ok] = np.inf
+    best = int(np.argmin(kth))
+    return resid[best], float(kth[best]) ** 2
+
+
+def _robust(
+    q: NDArray,
+    rng: np.random.Generator | None,
+    seed: int,
+    n_hypotheses: int,
+    floor: float,
+    refits: int,
+) -> tuple[NDArray[np.bool_], tuple[NDArray, NDArray, NDArray]]:
+    """Inlier mask over ``q`` and the least-squares fit on those inliers (module doc)."""
+    k = len(q)
+    inl = np.ones(k, dtype=bool)
+    if k < MIN_ROBUST_POINTS:
+        return inl, _svd(q)
+    idx = (
+        _triplets(rng.random((n_hypotheses, 3)), k)
+        if rng is not None
+        else _table_triplets(seed, n_hypotheses, k)
+    )
+    best = _lmeds(q, idx)
+    if best is not None:
+        resid, med2 = best
+        sigma = 1.4826 * (1.0 + 5.0 / (k - 3)) * math.sqrt(med2)
+        cand = resid <= max(2.5 * sigma, floor)
+        if np.count_nonzero(cand) >= 3:
+            inl = cand
+    fit = _svd(q[inl])
+    for _ in range(refits):
+        resid = np.abs((q - fit[0]) @ fit[2][2])
+        r_in = resid[inl]
+        sigma = math.sqrt(float(r_in @ r_in) / max(len(r_in) - 3, 1))
+        cand = resid <= max(3.0 * sigma, floor)
+        if np.count_nonzero(cand) < 3 or np.array_equal(cand, inl):
+            break
+        inl = cand
+        fit = _svd(q[inl])
+    return inl, fit
+
+
+def fit_plane_robust(
+    points: ArrayLike,
+    *,
+    origin: ArrayLike | None = None,
+    up: ArrayLike | None = None,
+    rng: np.random.Generator | None = None,
+    seed: int = 0,
+    n_hypotheses: int = DEFAULT_HYPOTHESES,
+    threshold_floor_m: float = DEFAULT_THRESHOLD_FLOOR_M,
+    refits: int = 2,
+) -> PlaneEstimate:
+    """Robust plane: LMedS over random 3-point planes, then least squares on the inliers.
+
+    Parameters
+    ----------
+    points, origin, up
+        As in :func:`fit_plane_svd`.
+    rng : numpy.random.Generator, optional
+        Source of the hypotheses; if None, a table drawn once from ``seed`` is reused, so
+        results depend only on the points and the seed.
+    seed : int
+        Seed of that table (ignored when ``rng`` is given).
+    n_hypotheses : int
+        Number of 3-point hypotheses. With 64, the chance that none is outlier-free is about
+        0.49^64 ~ 1e-20 at 20 % outliers, 0.66^64 ~ 2e-12 at 30 % and 2e-4 at 50 %.
+    threshold_floor_m : float
+        Smallest inlier threshold (m).
+    refits : int
+        Rounds of re-selecting inliers at 3 sigma and refitting.
+
+    Returns
+    -------
+    PlaneEstimate
+        ``method="robust"``; ``inliers`` per input row. Fewer than ``MIN_ROBUST_POINTS``
+        finite points: the least-squares fit of all of them.
+    """
+    opts = {
+        "rng": rng,
+        "seed": seed,
+        "n_hypotheses": n_hypotheses,
+        "threshold_floor_m": threshold_floor_m,
+        "refits": refits,
+    }
+    return _fit_checked(points, origin, up, "robust", opts)

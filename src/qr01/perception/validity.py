@@ -1,0 +1,108 @@
+"""Which zones of a frame can be used for the plane fit, and why the others cannot.
+
+A zone is used if its status is one of ``cfg.tof.valid_status`` (ST: 5 valid, 9 valid with a
+large pulse), its range is finite and positive, inside the datasheet's
+``[min_range_m, max_range_m]`` (2-400 cm), not beyond the thesis's gate ``gate_m`` (3.5 m,
+4.2.5.1), and, when a shadow mask is given, not hidden by a leg or pad.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from functools import lru_cache
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from qr01.config.schema import ToFConfig
+    from qr01.perception.frame import ToFFrame
+
+__all__ = ["ZoneReason", "ZoneValidity", "describe_reasons", "zone_validity"]
+
+
+class ZoneReason(IntEnum):
+    """Why a zone is not used; the first that applies, in this order of precedence."""
+
+    VALID = 0
+    FRAME = 1  #: the whole frame was malformed (ToFFrame.reason)
+    STATUS = 2  #: target status not in valid_status
+    NOT_FINITE = 3  #: NaN or infinite distance
+    NON_POSITIVE = 4  #: zero or negative distance
+    BELOW_MIN = 5  #: shorter than min_range_m
+    ABOVE_MAX = 6  #: longer than max_range_m
+    ABOVE_GATE = 7  #: longer than gate_m (thesis's 3.5 m)
+    SHADOWED = 8  #: hidden by a leg or pad at this servo angle
+
+
+class ZoneValidity(NamedTuple):
+    """Result of :func:`zone_validity`.
+
+    Attributes
+    ----------
+    mask : ndarray of bool, shape (n_zones,)
+        True for zones to use, driver order.
+    reasons : ndarray of uint8, shape (n_zones,)
+        A :class:`ZoneReason` value per zone (0 = used).
+    """
+
+    mask: NDArray[np.bool_]
+    reasons: NDArray[np.uint8]
+
+
+@lru_cache(maxsize=32)
+def _status_table(valid_status: tuple[int, ...]) -> NDArray[np.bool_]:
+    # a 256-entry lookup makes the status test one fancy-index instead of np.isin
+    table = np.zeros(256, dtype=bool)
+    for s in valid_status:
+        if 0 <= s <= 255:
+            table[s] = True
+    table.setflags(write=False)
+    return table
+
+
+def zone_validity(
+    frame: ToFFrame, tof: ToFConfig, shadow: NDArray[np.bool_] | None = None
+) -> ZoneValidity:
+    """Mask of usable zones and a reason code for every zone; never raises.
+
+    Parameters
+    ----------
+    frame : ToFFrame
+    tof : ToFConfig
+        Uses ``valid_status``, ``min_range_m``, ``max_range_m`` and ``gate_m``.
+    shadow : ndarray of bool, shape (n_zones,), optional
+        True for zones hidden by the gear (:func:`qr01.perception.shadows.shadow_mask`).
+
+    Returns
+    -------
+    ZoneValidity
+    """
+    n = frame.n_zones
+    if frame.reason is not None:
+        return ZoneValidity(np.zeros(n, bool), np.full(n, ZoneReason.FRAME, np.uint8))
+    r = frame.distance_mm * 1e-3
+    reasons = np.zeros(n, dtype=np.uint8)
+    # assigned from the lowest precedence up, so the strongest reason is the one left
+    if shadow is not None and shadow.shape == (n,):
+        reasons[shadow] = ZoneReason.SHADOWED
+    # comparisons with NaN are False, so NaN zones fall through to NOT_FINITE below
+    reasons[r > tof.gate_m] = ZoneReason.ABOVE_GATE
+    reasons[r > tof.max_range_m] = ZoneReason.ABOVE_MAX
+    reasons[(r > 0.0) & (r < tof.min_range_m)] = ZoneReason.BELOW_MIN
+    reasons[r <= 0.0] = ZoneReason.NON_POSITIVE
+    reasons[~np.isfinite(r)] = ZoneReason.NOT_FINITE
+    reasons[~_status_table(tuple(tof.valid_status))[frame.target_status]] = ZoneReason.STATUS
+    return ZoneValidity(reasons == ZoneReason.VALID, reasons)
+
+
+def describe_reasons(reasons: NDArray[np.uint8]) -> str:
+    """Counts of the rejection reasons, e.g. ``"40 status, 22 above_gate"``."""
+    counts = np.bincount(reasons, minlength=len(ZoneReason))
+    parts = [
+        f"{int(counts[r])} {r.name.lower()}"
+        for r in ZoneReason
+        if r is not ZoneReason.VALID and counts[r]
+    ]
+    return ", ".join(parts) if parts else "none rejected"
