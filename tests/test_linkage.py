@@ -81,6 +81,25 @@ def test_contact_angle_monotonic_and_near_linear(geom):
     assert math.degrees(fits.contact_max_err) == pytest.approx(0.57, abs=0.05)
 
 
+def test_scalar_forward_matches_vector(geom):
+    from qr01.design.linkage import forward_scalar
+
+    pose = forward(geom, SERVO)
+    for k, g in enumerate(SERVO):
+        a, b, t, f, gg = forward_scalar(geom, float(g))
+        assert (a, b, t) == pytest.approx(
+            (pose.left_leg_rad[k], pose.right_leg_rad[k], pose.contact_rad[k]), abs=1e-12
+        )
+        assert f == pytest.approx(tuple(pose.left_pad[k]), abs=1e-12)
+        assert gg == pytest.approx(tuple(pose.right_pad[k]), abs=1e-12)
+
+
+def test_scalar_inverse_is_exact(geom):
+    for g in np.linspace(-1.5, 1.5, 31):
+        theta = float(contact_angle(geom, g))
+        assert float(inverse(geom, theta)) == pytest.approx(g, abs=1e-10)
+
+
 def test_inverse_is_exact(geom):
     theta = contact_angle(geom, SERVO)
     np.testing.assert_allclose(inverse(geom, theta), SERVO, atol=1e-10)

@@ -217,6 +217,59 @@ class SimConfig(_Section):
     plane_friction: float = Field(1.0, gt=0.0, le=5.0)
 
 
+class LegControlConfig(_Section):
+    """The thesis's leg controller (4.2.5)."""
+
+    method: Literal["robust", "svd"] = "robust"
+    filter_time_s: float = Field(
+        0.15, ge=0.0, le=5.0, description="First-order low-pass on the servo target (s)."
+    )
+    envelope_margin_deg: float = Field(
+        2.0, ge=0.0, le=20.0, description="Refuse planes within this of the gear's limit."
+    )
+    useful_height_m: float = Field(
+        3.0, gt=0.0, le=10.0, description="Above this plane distance the yaw target is held."
+    )
+
+
+class MissionConfig(_Section):
+    """The offboard landing mission (4.2.6)."""
+
+    cruise_altitude_m: float = Field(5.0, gt=0.5, le=50.0, description="Climb height (m).")
+    approach_height_m: float = Field(
+        1.0, gt=0.3, le=10.0, description="Pad height above the plane where descent starts."
+    )
+    descent_fast_mps: float = Field(0.8, gt=0.0, le=3.0)
+    descent_slow_mps: float = Field(0.15, gt=0.0, le=1.0)
+    descent_gain_per_s: float = Field(
+        0.9, gt=0.0, le=10.0, description="Descent speed per metre of pad distance (1/s)."
+    )
+    touchdown_distance_m: float = Field(0.03, gt=0.0, le=0.5)
+    touchdown_hold_s: float = Field(5.0, ge=0.0, le=30.0, description="Thesis: 5 s.")
+    rest_s: float = Field(3.0, ge=0.0, le=30.0, description="Motors off before judging.")
+    align_tolerance_deg: float = Field(4.0, gt=0.0, le=45.0)
+    servo_tolerance_deg: float = Field(3.0, gt=0.0, le=45.0)
+    no_estimate_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+    max_tilt_near_ground_deg: float = Field(20.0, gt=0.0, le=90.0)
+    phase_timeout_s: float = Field(40.0, gt=1.0, le=600.0)
+
+
+class AutopilotConfig(_Section):
+    """PX4-like autopilot of the simulated vehicle: rates, offboard rule, land detector."""
+
+    control_hz: float = Field(250.0, ge=50.0, le=2000.0, description="Attitude/rate loop.")
+    position_hz: float = Field(50.0, ge=5.0, le=500.0, description="Position/velocity loop.")
+    offboard_loss_timeout_s: float = Field(1.0, gt=0.0, le=60.0, description="COM_OF_LOSS_T.")
+    offboard_min_rate_hz: float = Field(2.0, gt=0.0, le=100.0, description="PX4: > 2 Hz.")
+    land_z_vel_max_mps: float = Field(0.25, gt=0.0, le=5.0, description="LNDMC_Z_VEL_MAX.")
+    land_xy_vel_max_mps: float = Field(1.5, gt=0.0, le=10.0, description="LNDMC_XY_VEL_MAX.")
+    land_rot_max_dps: float = Field(20.0, gt=0.0, le=360.0, description="LNDMC_ROT_MAX.")
+    land_thrust_frac: float = Field(
+        0.3, gt=0.0, le=1.0, description="Collective below this fraction of hover: landed."
+    )
+    land_time_s: float = Field(1.0, ge=0.0, le=10.0, description="Conditions must hold this long.")
+
+
 class DesignConfig(_Section):
     """Targets of the design study."""
 
@@ -232,6 +285,9 @@ class VehicleConfig(_Section):
     servo: ServoConfig
     tof: ToFConfig
     propulsion: PropulsionConfig
+    leg_control: LegControlConfig = LegControlConfig()
+    mission: MissionConfig = MissionConfig()
+    autopilot: AutopilotConfig = AutopilotConfig()
     aero: AeroConfig = AeroConfig()
     sim: SimConfig = SimConfig()
     design: DesignConfig = DesignConfig()

@@ -23,6 +23,7 @@ branch is the thesis's, alpha = 90 deg - lambda + eps1 (eq 23) and beta = eps2 -
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
@@ -195,6 +196,38 @@ def forward(geom: LinkageGeometry, servo_rad: ArrayLike) -> GearPose:
     )
 
 
+def forward_scalar(geom: LinkageGeometry, servo_rad: float) -> tuple[float, float, float,
+                                                                    tuple[float, float],
+                                                                    tuple[float, float]]:
+    """:func:`forward` for one angle on plain floats (the control loop's hot path).
+
+    Returns
+    -------
+    alpha, beta, theta : float
+        Left leg, right leg and contact-line angles (rad); NaN if the linkage cannot close.
+    left_pad, right_pad : tuple of 2 floats
+        F and G in the gear frame (m).
+    """
+    c, a, l, y = geom.crank_m, geom.lever_m, geom.leg_m, geom.coupler_m
+    half, h = 0.5 * geom.pivot_spacing_m, geom.pivot_height_m
+    ax, ay = c * math.sin(servo_rad), geom.crank_sign * c * math.cos(servo_rad)
+
+    def eps(dx: float, dy: float) -> float:
+        e = math.hypot(dx, dy)
+        cos_eps = (a * a + e * e - y * y) / (2.0 * a * e)
+        return math.acos(cos_eps) if abs(cos_eps) <= 1.0 else math.nan
+
+    dxl, dyl = -half - ax, h - ay
+    dxr, dyr = half - ax, h - ay
+    alpha = 0.5 * math.pi - math.atan2(dyl, dxl) + eps(dxl, dyl)
+    beta = eps(dxr, dyr) - 0.5 * math.pi + math.atan2(dyr, dxr)
+    alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+    beta = math.atan2(math.sin(beta), math.cos(beta))
+    f = (-half - l * math.sin(alpha), h - l * math.cos(alpha))
+    g = (half + l * math.sin(beta), h - l * math.cos(beta))
+    return alpha, beta, math.atan2(g[1] - f[1], g[0] - f[0]), f, g
+
+
 def contact_angle(geom: LinkageGeometry, servo_rad: ArrayLike) -> NDArray[np.float64]:
     """theta(gamma): inclination of the pad line (rad), eq 29. Shape of ``servo_rad``."""
     return forward(geom, servo_rad).contact_rad
@@ -224,10 +257,21 @@ def check_closes(geom: LinkageGeometry, servo_limit_rad: float, n: int = 721) ->
     return None
 
 
+@functools.lru_cache(maxsize=64)
 def contact_range(geom: LinkageGeometry, servo_limit_rad: float) -> tuple[float, float]:
     """theta at the two servo limits (rad), (theta(-limit), theta(+limit))."""
     t = contact_angle(geom, [-servo_limit_rad, servo_limit_rad])
     return float(t[0]), float(t[1])
+
+
+@functools.lru_cache(maxsize=64)
+def _inverse_table(geom: LinkageGeometry, servo_limit_rad: float) -> tuple[NDArray, NDArray]:
+    """Dense (theta, gamma) table of the monotonic forward map, computed once per geometry."""
+    grid = np.linspace(-servo_limit_rad, servo_limit_rad, 2001)
+    theta = contact_angle(geom, grid)
+    theta.setflags(write=False)
+    grid.setflags(write=False)
+    return theta, grid
 
 
 def inverse(
@@ -265,9 +309,15 @@ def inverse(
             f"([{math.degrees(lo):.2f}, {math.degrees(hi):.2f}] deg), got {t}"
         )
     t = np.clip(t, lo, hi)
-    grid = np.linspace(-servo_limit_rad, servo_limit_rad, 2001)
-    g = np.interp(t, contact_angle(geom, grid), grid)
+    g = np.interp(t, *_inverse_table(geom, servo_limit_rad))
     h = 1e-6
+    if g.ndim == 0:  # one angle: the same Newton steps on floats, 100x cheaper
+        gs, ts = float(g), float(t)
+        for _ in range(3):
+            slope = (forward_scalar(geom, gs + h)[2] - forward_scalar(geom, gs - h)[2]) / (2 * h)
+            gs -= (forward_scalar(geom, gs)[2] - ts) / slope
+            gs = min(max(gs, -servo_limit_rad), servo_limit_rad)
+        return np.asarray(gs)
     for _ in range(3):
         slope = (contact_angle(geom, g + h) - contact_angle(geom, g - h)) / (2 * h)
         g = np.clip(g - (contact_angle(geom, g) - t) / slope, -servo_limit_rad, servo_limit_rad)
@@ -462,8 +512,8 @@ def leg_segments_body(
     geom: LinkageGeometry, servo_axis_body_m: ArrayLike, servo_rad: float
 ) -> LegSegments:
     """Pivots and pad centres of both legs in body FLU for a servo angle (rad)."""
-    pose = forward(geom, servo_rad)
-    pads2d = np.stack([pose.left_pad, pose.right_pad])
+    _, _, _, left, right = forward_scalar(geom, float(servo_rad))
+    pads2d = np.array([left, right])
     return LegSegments(
         pivots=planar_to_body(servo_axis_body_m, geom.pivots),
         pads=planar_to_body(servo_axis_body_m, pads2d),

@@ -1,0 +1,187 @@
+"""A PX4-like autopilot for the simulated vehicle: arming, offboard mode, failsafe, land detector.
+
+Semantics follow PX4 as far as QR01 uses them:
+
+- offboard needs a set-point stream: switching in is refused unless set-points arrived within
+  the last ``1 / offboard_min_rate_hz`` (PX4: faster than 2 Hz); once in offboard, no set-point
+  for ``offboard_loss_timeout_s`` (COM_OF_LOSS_T) triggers the failsafe, a position hold where
+  the loss happened (PX4's default action without RC is Hold/Land);
+- arming is accepted on the ground; disarming is accepted only when landed (PX4 refuses in-air
+  disarm without force);
+- the land detector (PX4's LNDMC_*) declares "landed" when vertical speed, horizontal speed and
+  rotation rate are below their limits and the collective thrust is low, for ``land_time_s``;
+- ``land`` mode descends at a fixed rate and disarms once landed.
+
+Frames: world ENU, body FLU.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from qr01.config import VehicleConfig
+from qr01.control.flight import Airframe, FlightController, FlightGains, PositionSetpoint
+
+LAND_DESCENT_MPS = 0.5
+GROUND_CONTACT_S = 0.35  # PX4 land detector: ground-contact trigger time
+THRUST_RAMP_S = 1.0  # collective from full to zero once in contact
+
+
+class Mode(StrEnum):
+    """Flight modes (PX4 names in the values' spirit)."""
+
+    MANUAL = "manual"  # disarmed or idle
+    OFFBOARD = "offboard"
+    HOLD = "hold"
+    LAND = "land"
+
+
+@dataclass
+class AutopilotEvents:
+    """What happened, for logs and tests."""
+
+    offboard_losses: int = 0
+    rejected: list[str] = field(default_factory=list)
+
+
+class Autopilot:
+    """Modes and the land detector around a :class:`FlightController`.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+        Uses ``autopilot`` (rates, offboard rule, land detector).
+    airframe : Airframe
+    gains : FlightGains, optional
+    """
+
+    def __init__(self, cfg: VehicleConfig, airframe: Airframe, gains: FlightGains | None = None):
+        self.cfg = cfg.autopilot
+        every = max(1, round(self.cfg.control_hz / self.cfg.position_hz))
+        self.controller = FlightController(airframe, gains, position_every=every)
+        self.hover_n = airframe.mass_kg * 9.81
+        self.dt = 1.0 / self.cfg.control_hz
+        self.armed = False
+        self.mode = Mode.MANUAL
+        self.landed = True
+        self.events = AutopilotEvents()
+        self._setpoint: PositionSetpoint | None = None
+        self._setpoint_time = -math.inf
+        self._hold: PositionSetpoint | None = None
+        self._landed_since: float | None = None
+        self._collective = 0.0
+        self._contact_s = 0.0
+
+    # ---------------------------------------------------------------- commands
+    def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED's role: a set-point of the offboard stream."""
+        self._setpoint, self._setpoint_time = sp, time_s
+
+    def _stream_alive(self, time_s: float) -> bool:
+        return time_s - self._setpoint_time <= 1.0 / self.cfg.offboard_min_rate_hz
+
+    def set_offboard(self, time_s: float) -> bool:
+        """Enter offboard (MAV_CMD_DO_SET_MODE, PX4 main mode 6); refused without a stream."""
+        if not self._stream_alive(time_s):
+            self.events.rejected.append("offboard: no set-point stream")
+            return False
+        self.mode = Mode.OFFBOARD
+        self._hold = None
+        return True
+
+    def arm(self) -> bool:
+        """MAV_CMD_COMPONENT_ARM_DISARM with param1 = 1; accepted on the ground."""
+        if not self.landed:
+            self.events.rejected.append("arm: not landed")
+            return False
+        if not self.armed:
+            self.controller.reset()
+        self.armed = True
+        return True
+
+    def disarm(self) -> bool:
+        """Disarm; refused in the air (PX4 needs force for that)."""
+        if not self.landed:
+            self.events.rejected.append("disarm: not landed")
+            return False
+        self.armed = False
+        self.mode = Mode.MANUAL
+        return True
+
+    def land(self) -> None:
+        """Switch to land mode: descend where we are, disarm when landed."""
+        self.mode = Mode.LAND
+
+    # ---------------------------------------------------------------- loop
+    def _active_setpoint(self, pos: list[float], yaw: float, t: float) -> PositionSetpoint:
+        if self.mode == Mode.OFFBOARD:
+            fresh = t - self._setpoint_time <= self.cfg.offboard_loss_timeout_s
+            if fresh and self._setpoint is not None:
+                return self._setpoint
+            self.events.offboard_losses += 1  # COM_OF_LOSS_T failsafe: hold here
+            self.mode = Mode.HOLD
+            self._hold = None
+        if self.mode == Mode.LAND:
+            return PositionSetpoint(
+                np.array([pos[0], pos[1], math.nan]), yaw, np.array([0.0, 0.0, -LAND_DESCENT_MPS])
+            )
+        if self._hold is None:
+            self._hold = PositionSetpoint(np.array(pos), yaw)
+        return self._hold
+
+    def _ground_contact(self, sp: PositionSetpoint, vel: list[float]) -> bool:
+        """PX4's first land-detector stage: descent commanded, yet no vertical motion."""
+        c = self.cfg
+        wants_down = sp.velocity_mps[2] < -0.5 * c.land_z_vel_max_mps or (
+            not math.isnan(sp.position_m[2]) and sp.position_m[2] < -1e3
+        )
+        return (
+            wants_down
+            and abs(vel[2]) < 0.5 * c.land_z_vel_max_mps
+            and math.hypot(vel[0], vel[1]) < c.land_xy_vel_max_mps
+        )
+
+    def _detect_landing(self, vel: list[float], rate: list[float], t: float) -> None:
+        c = self.cfg
+        calm = (
+            abs(vel[2]) < c.land_z_vel_max_mps
+            and math.hypot(vel[0], vel[1]) < c.land_xy_vel_max_mps
+            and math.sqrt(sum(w * w for w in rate)) < math.radians(c.land_rot_max_dps)
+            and (not self.armed or self._collective < c.land_thrust_frac * self.hover_n)
+        )
+        if not calm:
+            self._landed_since = None
+            self.landed = False
+            return
+        if self._landed_since is None:
+            self._landed_since = t
+        self.landed = t - self._landed_since >= c.land_time_s
+
+    def update(
+        self, t: float, pos: list[float], vel: list[float], quat: list[float], rate: list[float]
+    ) -> list[float]:
+        """One control tick at ``control_hz``: rotor thrusts (N), zero when disarmed."""
+        self._detect_landing(vel, rate, t)
+        if not self.armed:
+            self._collective = 0.0
+            return [0.0, 0.0, 0.0, 0.0]
+        if self.mode == Mode.LAND and self.landed:
+            self.disarm()
+            return [0.0, 0.0, 0.0, 0.0]
+        yaw = math.atan2(
+            2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)
+        )
+        sp = self._active_setpoint(pos, yaw, t)
+        # on ground contact the collective ramps down, as PX4 does before "maybe landed"
+        self._contact_s = self._contact_s + self.dt if self._ground_contact(sp, vel) else 0.0
+        ramp = min(1.0, max(0.0, (self._contact_s - GROUND_CONTACT_S) / THRUST_RAMP_S))
+        self.controller.collective_max_n = (1.0 - ramp) * 4 * self.controller.air.max_thrust_n
+        if ramp > 0.0:
+            self.controller.freeze_integrators()
+        thrust = self.controller.update(sp, pos, vel, quat, rate, self.dt)
+        self._collective = sum(thrust)
+        return thrust

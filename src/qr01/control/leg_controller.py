@@ -1,0 +1,174 @@
+"""The leg controller (thesis 4.2.5): per ToF frame, a servo command, a yaw target and the pad
+distance. Pure logic between typed messages: it runs unchanged in simulation and on the Pi.
+
+Per frame:
+
+1. perception: valid, unshadowed zones (shadows from the *commanded* servo angle, as the
+   thesis does) -> landing plane in the body frame (robust fit by default);
+2. the plane in a gravity-aligned frame (odometry attitude): slope and downhill azimuth;
+3. yaw target: of the two headings that put the downhill direction across the legs (body +y
+   or -y downhill), the one nearer the previous target (hysteresis against flipping); held
+   when the plane is almost level, when there is no estimate, and above the sensor's useful
+   height;
+4. servo target: exact inverse kinematics of the angle between the plane and the body's
+   lateral axis, theta = atan(n_y / n_z) with n the plane normal in the body frame, which
+   compensates body roll; then a first-order low-pass filter;
+5. pad distance: the lowest pad (forward kinematics of the filtered command) to the plane,
+   minus the pad radius (the 3-D form of eq 51-53, see :func:`thesis_pad_distance`).
+
+Planes steeper than the gear can take (the tighter of the linkage's reach and the design
+envelope, minus a margin) are reported as ``out_of_envelope`` and the legs are not moved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qr01.config import VehicleConfig
+from qr01.design.envelope import case2_max_slope
+from qr01.design.linkage import (
+    LinkageGeometry,
+    contact_range,
+    forward,
+    inverse,
+    leg_segments_body,
+)
+from qr01.perception.estimate import estimate_plane
+from qr01.perception.frame import ToFFrame
+from qr01.perception.plane import PlaneEstimate
+from qr01.perception.zones import ZoneGeometry
+from qr01.ports import LegOutput, Odometry
+
+LEVEL_SLOPE_DEG = 1.0  # below this the aspect is noise: keep the heading
+
+
+def wrap_pi(angle: float) -> float:
+    """Angle wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def max_landing_slope_deg(cfg: VehicleConfig) -> float:
+    """Steepest plane the gear is asked to take: reach and envelope, minus the margin (deg)."""
+    geom = LinkageGeometry.from_gear(cfg.gear)
+    reach = contact_range(geom, math.radians(cfg.servo.range_deg))[1]
+    env = case2_max_slope(cfg.gear.leg_m, cfg.gear.pivot_spacing_m, cfg.body.footprint_m)
+    return math.degrees(min(reach, env.max_slope_rad)) - cfg.leg_control.envelope_margin_deg
+
+
+def pad_distance(
+    geom: LinkageGeometry,
+    cfg: VehicleConfig,
+    servo_rad: float,
+    normal_body: NDArray,
+    point_body: NDArray,
+) -> float:
+    """Lowest pad surface to a plane, both in the body frame (m); negative if below it."""
+    pads = leg_segments_body(geom, cfg.gear.servo_axis_body_m, servo_rad).pads
+    return float(np.min((pads - point_body) @ normal_body)) - cfg.gear.pad_radius_m
+
+
+def thesis_pad_distance(
+    geom: LinkageGeometry, cfg: VehicleConfig, servo_rad: float, plane_distance_m: float
+) -> float:
+    """The thesis's eq 51-53: sensor-to-plane distance minus the sensor-to-pad-line distance
+    in the gear plane. Exact only when the pad line is parallel to the plane."""
+    pose = forward(geom, servo_rad)
+    f, g = pose.left_pad, pose.right_pad
+    m = (g[1] - f[1]) / (g[0] - f[0])
+    q = f[1] - m * f[0]
+    # the sensor H in the gear frame: body y -> -x_gear, body z -> y_gear
+    axis = np.asarray(cfg.gear.servo_axis_body_m)
+    h = np.asarray(cfg.tof.position_body_m) - axis
+    x_h, y_h = -h[1], h[2]
+    d_line = abs(y_h - (m * x_h + q)) / math.sqrt(1.0 + m * m)
+    return plane_distance_m - d_line - cfg.gear.pad_radius_m
+
+
+class LegController:
+    """The thesis's ``leg_controller`` node as an object: ``update(frame, odom)`` per frame.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+    initial_servo_rad : float
+        The servo command before the first frame.
+    """
+
+    def __init__(self, cfg: VehicleConfig, initial_servo_rad: float = 0.0):
+        self.cfg = cfg
+        self.geometry = LinkageGeometry.from_gear(cfg.gear)
+        self.zones = ZoneGeometry.from_config(cfg.tof)
+        self.servo_limit_rad = math.radians(cfg.servo.range_deg)
+        self.max_slope_deg = max_landing_slope_deg(cfg)
+        self.servo_cmd_rad = initial_servo_rad
+        self.yaw_target_rad: float | None = None
+        self._last_time: float | None = None
+
+    def _servo_for(self, normal_body: NDArray) -> float:
+        theta = math.atan2(normal_body[1], normal_body[2])
+        return float(inverse(self.geometry, theta, self.servo_limit_rad, clip=True))
+
+    def _filter(self, target: float, t: float) -> float:
+        tau = self.cfg.leg_control.filter_time_s
+        dt = 0.0 if self._last_time is None else max(0.0, t - self._last_time)
+        a = 1.0 if tau <= 0.0 else dt / (tau + dt)
+        self.servo_cmd_rad += a * (target - self.servo_cmd_rad)
+        return self.servo_cmd_rad
+
+    def _yaw_for(self, downhill_az: float, yaw_now: float) -> float:
+        options = (wrap_pi(downhill_az - 0.5 * math.pi), wrap_pi(downhill_az + 0.5 * math.pi))
+        ref = self.yaw_target_rad if self.yaw_target_rad is not None else yaw_now
+        return min(options, key=lambda y: abs(wrap_pi(y - ref)))
+
+    def _output(
+        self,
+        t: float,
+        status: str,
+        reason: str | None,
+        est: PlaneEstimate,
+        slope: float | None = None,
+        aspect: float | None = None,
+        distance: float | None = None,
+    ) -> LegOutput:
+        return LegOutput(
+            t, self.servo_cmd_rad, self.yaw_target_rad, distance, slope, aspect, status, reason, est
+        )
+
+    def update(self, frame: ToFFrame, odom: Odometry) -> LegOutput:
+        """Process one frame; never raises on bad data (a bad frame holds the last outputs)."""
+        t = frame.timestamp_s
+        est = estimate_plane(
+            frame,
+            self.zones,
+            self.cfg,
+            self.servo_cmd_rad,
+            self.cfg.leg_control.method,
+            odom.quat_wxyz,
+        )
+        if not est.valid:
+            self._last_time = t
+            return self._output(t, "no_estimate", est.reason, est)
+        n_world = odom.rotation @ est.normal
+        slope = math.degrees(math.acos(max(-1.0, min(1.0, float(n_world[2])))))
+        downhill = math.atan2(float(n_world[1]), float(n_world[0]))
+        aspect = math.degrees(downhill) % 360.0
+        if est.distance_m > self.cfg.leg_control.useful_height_m:
+            self._last_time = t
+            return self._output(
+                t, "too_high", f"plane {est.distance_m:.2f} m away", est, slope, aspect
+            )
+        if slope > self.max_slope_deg:
+            self._last_time = t
+            why = f"slope {slope:.1f} deg beyond the gear's {self.max_slope_deg:.1f} deg"
+            return self._output(t, "out_of_envelope", why, est, slope, aspect)
+        if slope >= LEVEL_SLOPE_DEG:
+            self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
+        elif self.yaw_target_rad is None:
+            self.yaw_target_rad = odom.yaw_rad
+        self._filter(self._servo_for(est.normal), t)
+        self._last_time = t
+        dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
+        return self._output(t, "ok", None, est, slope, aspect, dist)

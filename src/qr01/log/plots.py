@@ -1,0 +1,93 @@
+"""Plots of a mission run: the thesis's Figs 41-44 and the trajectory, as PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+PHASE_COLOURS = {
+    "align": "#fff3c4",
+    "descend": "#dbeafe",
+    "touchdown": "#dcfce7",
+    "rest": "#e5e7eb",
+}
+
+
+def _shade(ax: plt.Axes, s: dict[str, np.ndarray], phases: list[str]) -> None:
+    """Background bands for the landing phases, as the thesis's coloured zones."""
+    t, ph = s["t"], s["phase"].astype(int)
+    for name, colour in PHASE_COLOURS.items():
+        idx = phases.index(name)
+        on = ph == idx
+        edges = np.flatnonzero(np.diff(np.r_[0, on.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2], strict=True):
+            ax.axvspan(t[a], t[min(b, len(t) - 1)], color=colour, lw=0, zorder=0)
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_run(s: dict[str, np.ndarray], phases: list[str], out: Path) -> list[Path]:
+    """Write every run figure into ``out``; returns their paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    t = s["t"]
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(9, 3.4))
+    _shade(ax, s, phases)
+    ax.plot(t, s["pad_distance_est"], lw=1.2, label="estimated pad distance")
+    ax.plot(t, s["z"], lw=0.8, color="0.5", label="body height (world z)")
+    ax.set(xlabel="time [s]", ylabel="[m]", title="Fig. 41: pad-to-plane distance estimate")
+    ax.legend(fontsize=8)
+    paths.append(_save(fig, out / "fig41_pad_distance.png"))
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    for ax, est, true, name in (
+        (axes[0], "est_slope_deg", "true_slope_deg", "slope"),
+        (axes[1], "est_aspect_deg", "true_aspect_deg", "aspect"),
+    ):
+        _shade(ax, s, phases)
+        ax.plot(t, s[est], ".", ms=2, label=f"estimated {name}")
+        ax.plot(t, s[true], "k--", lw=1, label=f"true {name} (target plane)")
+        ax.set_ylabel(f"{name} [deg]")
+        ax.legend(fontsize=8)
+    axes[0].set_title("Fig. 42: landing-plane orientation, estimate against truth")
+    axes[1].set_xlabel("time [s]")
+    paths.append(_save(fig, out / "fig42_plane_orientation.png"))
+
+    fig, ax = plt.subplots(figsize=(9, 3.4))
+    _shade(ax, s, phases)
+    ax.plot(t, np.degrees(s["yaw_target"]), lw=1.2, label="yaw target (leg controller)")
+    ax.plot(t, np.degrees(s["yaw_sp"]), lw=1, ls="--", label="yaw set-point (slewed)")
+    ax.plot(t, np.degrees(s["yaw"]), lw=0.8, color="0.4", label="yaw")
+    ax.set(xlabel="time [s]", ylabel="[deg]", title="Fig. 43: yaw target")
+    ax.legend(fontsize=8)
+    paths.append(_save(fig, out / "fig43_yaw_target.png"))
+
+    fig, ax = plt.subplots(figsize=(9, 3.4))
+    _shade(ax, s, phases)
+    ax.plot(t, np.degrees(s["servo_target"]), lw=1.2, label="servo target (/joint_command)")
+    ax.plot(t, np.degrees(s["servo_actual"]), lw=1, ls="--", label="servo actual")
+    ax.set(xlabel="time [s]", ylabel="[deg]", title="Fig. 44: servo target against actual")
+    ax.legend(fontsize=8)
+    paths.append(_save(fig, out / "fig44_servo.png"))
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    sc = ax[0].scatter(s["x"], s["y"], c=t, s=3, cmap="viridis")
+    ax[0].set(xlabel="x east [m]", ylabel="y north [m]", title="trajectory, top view")
+    ax[0].set_aspect("equal", adjustable="datalim")
+    fig.colorbar(sc, ax=ax[0], label="time [s]")
+    _shade(ax[1], s, phases)
+    ax[1].plot(t, s["z"], lw=1)
+    ax[1].set(xlabel="time [s]", ylabel="height [m]", title="altitude")
+    paths.append(_save(fig, out / "trajectory.png"))
+    return paths

@@ -1,0 +1,37 @@
+"""Columnar run data: time series as Parquet, summaries as JSON, written atomically so that
+an interrupted run never leaves a half-written file behind."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+
+def _atomic(path: Path, write) -> Path:
+    tmp = path.with_name(path.name + ".part")
+    write(tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def write_series(series: dict[str, np.ndarray], path: Path) -> Path:
+    """Write equal-length columns to a Parquet file (atomically)."""
+    table = pa.table({k: pa.array(np.asarray(v)) for k, v in series.items()})
+    return _atomic(path, lambda p: pq.write_table(table, p))
+
+
+def read_series(path: Path) -> dict[str, np.ndarray]:
+    """Read a Parquet time series back into numpy columns."""
+    table = pq.read_table(path)
+    return {name: table.column(name).to_numpy() for name in table.column_names}
+
+
+def write_json(obj: Any, path: Path) -> Path:
+    """Write an indented JSON file (atomically)."""
+    return _atomic(path, lambda p: p.write_text(json.dumps(obj, indent=2) + "\n"))

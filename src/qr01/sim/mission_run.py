@@ -1,0 +1,374 @@
+"""Run the landing mission in simulation and judge every landing from the physics.
+
+The loop runs the simulated PX4-like autopilot at ``autopilot.control_hz``, the ToF and the
+leg controller at ``tof.rate_hz``, and the mission at 50 Hz, as separate nodes would. Whether
+a landing succeeded is decided from MuJoCo's contacts, not from the controller's belief: both
+pads on the target plane and no body or propeller contact during the attempt, then, with the
+motors off for ``mission.rest_s``, a tilt below 5 deg and a slide below 2 cm.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from qr01.config import VehicleConfig
+from qr01.control.autopilot import Autopilot
+from qr01.control.flight import PositionSetpoint
+from qr01.control.leg_controller import LegController, max_landing_slope_deg
+from qr01.control.mission import Mission, Phase, Target
+from qr01.ports import LegOutput
+from qr01.sim.model import GearMode
+from qr01.sim.simulator import Simulator, airframe_of
+from qr01.sim.world import Scenario
+
+MISSION_HZ = 50.0
+MAX_TILT_AT_REST_DEG = 5.0
+MAX_SLIDE_M = 0.02
+PHASES = [p.value for p in Phase]
+
+
+class SimVehicle:
+    """:class:`~qr01.control.mission.VehicleLink` over the simulated autopilot."""
+
+    def __init__(self, autopilot: Autopilot):
+        self.autopilot = autopilot
+
+    def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None:
+        self.autopilot.send_setpoint(sp, time_s)
+
+    def set_offboard(self, time_s: float) -> bool:
+        return self.autopilot.set_offboard(time_s)
+
+    def arm(self) -> bool:
+        return self.autopilot.arm()
+
+    def disarm(self) -> bool:
+        return self.autopilot.disarm()
+
+    @property
+    def armed(self) -> bool:
+        return self.autopilot.armed
+
+    @property
+    def landed(self) -> bool:
+        return self.autopilot.landed
+
+
+@dataclass
+class LandingOutcome:
+    """One plane's result, as ``summary.json`` reports it."""
+
+    slope_deg: float
+    aspect_deg: float
+    est_slope_deg: float | None
+    est_aspect_deg: float | None
+    attempted: bool
+    landed: bool
+    failure: str | None
+    pads_in_contact: tuple[bool, bool]
+    tilt_at_rest_deg: float | None
+    touchdown_speed_mps: float | None
+    slide_m: float | None
+    descent_time_s: float | None
+    correctly_refused: bool | None = None
+
+
+@dataclass
+class _Watch:
+    """Physics observations during one attempt."""
+
+    crash: set[str] = field(default_factory=set)
+    first_contact_speed: float | None = None
+    rest_start_pads: np.ndarray | None = None
+
+
+@dataclass
+class RunResult:
+    """A whole mission run."""
+
+    landings: list[LandingOutcome]
+    sim_time_s: float
+    wall_time_s: float
+    series: dict[str, np.ndarray]
+    gear: str
+    seed: int
+    time_split_s: dict[str, float]
+    interrupted: bool = False
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+    @property
+    def success(self) -> bool:
+        """Every attempted landing landed and every refusal was correct."""
+        return all((o.landed if o.attempted else bool(o.correctly_refused)) for o in self.landings)
+
+    def summary(self) -> dict[str, Any]:
+        """The ``summary.json`` / ``--json`` object."""
+        return {
+            "landings": [asdict(o) for o in self.landings],
+            "success": self.success,
+            "gear": self.gear,
+            "seed": self.seed,
+            "sim_time_s": self.sim_time_s,
+            "wall_time_s": self.wall_time_s,
+            "real_time_factor": self.real_time_factor,
+            "time_split_s": self.time_split_s,
+            "interrupted": self.interrupted,
+        }
+
+
+class _Recorder:
+    """Time series at the mission rate, as growing lists (columns)."""
+
+    COLUMNS = (
+        "t",
+        "x",
+        "y",
+        "z",
+        "vx",
+        "vy",
+        "vz",
+        "yaw",
+        "tilt_deg",
+        "yaw_sp",
+        "yaw_target",
+        "servo_target",
+        "servo_actual",
+        "leg_left",
+        "leg_right",
+        "pad_distance_est",
+        "est_slope_deg",
+        "est_aspect_deg",
+        "true_slope_deg",
+        "true_aspect_deg",
+        "n_valid",
+        "phase",
+        "target",
+        "armed",
+        "thrust_n",
+    )
+
+    def __init__(self) -> None:
+        self.cols: dict[str, list[float]] = {c: [] for c in self.COLUMNS}
+
+    def add(self, **values: float) -> None:
+        for c in self.COLUMNS:
+            self.cols[c].append(values.get(c, math.nan))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {c: np.asarray(v, dtype=float) for c, v in self.cols.items()}
+
+
+def _nan(v: float | None) -> float:
+    return math.nan if v is None else float(v)
+
+
+def run_mission(
+    cfg: VehicleConfig,
+    scenario: Scenario,
+    gear: GearMode | None = None,
+    *,
+    max_time_s: float | None = None,
+    progress: Callable[[float, str, int], None] | None = None,
+) -> RunResult:
+    """Fly the mission over every plane of ``scenario`` and judge each landing.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+    scenario : Scenario
+    gear : {"linkage", "kinematic"}, optional
+    max_time_s : float, optional
+        Simulated-time budget (default: generous, per plane).
+    progress : callable, optional
+        Called with (simulated time, phase name, plane number) at the mission rate.
+
+    An interrupt (Ctrl-C) ends the loop cleanly: the result holds what was flown, with
+    ``interrupted`` set, so the caller can still write it.
+    """
+    sim = Simulator(cfg, scenario, gear)
+    autopilot = Autopilot(cfg, airframe_of(sim))
+    legs = LegController(cfg)
+    targets = [Target(p.centre_m[0], p.centre_m[1], p.centre_m[2]) for p in scenario.planes]
+    mission = Mission(cfg, targets, SimVehicle(autopilot))
+    ctrl_dt = 1.0 / cfg.autopilot.control_hz
+    nstep = max(1, round(ctrl_dt / sim.timestep_s))
+    ctrl_dt = nstep * sim.timestep_s
+    tof_every = max(1, round(1.0 / cfg.tof.rate_hz / ctrl_dt))
+    mission_every = max(1, round(1.0 / MISSION_HZ / ctrl_dt))
+    budget = max_time_s or 60.0 + 90.0 * len(targets)
+    rec, watches = _Recorder(), [_Watch() for _ in targets]
+    split = {"physics": 0.0, "sensing": 0.0, "control": 0.0}
+    wall0 = time.perf_counter()
+    interrupted = False
+    state = {"leg": None, "odom": sim.odometry(), "n_valid": 0}
+
+    def tick(k: int) -> None:
+        t = sim.time_s
+        t0 = time.perf_counter()
+        if k % tof_every == 0:
+            frame = sim.read_tof()
+            state["odom"] = sim.odometry()
+            t1 = time.perf_counter()
+            split["sensing"] += t1 - t0
+            leg = legs.update(frame, state["odom"])
+            state["leg"], state["n_valid"] = leg, leg.estimate.n_valid
+            sim.set_servo_target(leg.servo_target_rad)
+            t0 = time.perf_counter()
+            split["control"] += t0 - t1
+        if k % mission_every == 0:
+            odom = state["odom"] = sim.odometry()
+            mission.update(t, odom, state["leg"], mission_every * ctrl_dt)
+            _observe(sim, mission, watches)
+            _record(rec, sim, odom, mission, state["leg"], autopilot, scenario, state["n_valid"])
+            if progress is not None:
+                progress(t, mission.phase.value, min(mission.s.target_index + 1, len(targets)))
+        p, v, q, w = sim.state_lists()
+        sim.set_rotor_thrusts(autopilot.update(t, p, v, q, w))
+        t1 = time.perf_counter()
+        split["control"] += t1 - t0
+        sim.step(nstep)
+        split["physics"] += time.perf_counter() - t1
+
+    k = 0
+    try:
+        while not mission.done and sim.time_s < budget:
+            tick(k)
+            k += 1
+    except KeyboardInterrupt:
+        interrupted = True
+    wall = time.perf_counter() - wall0
+    landings = [_judge(cfg, scenario, mission, watches, i) for i in range(len(targets))]
+    return RunResult(
+        landings, sim.time_s, wall, rec.arrays(), sim.gear, scenario.seed, split, interrupted
+    )
+
+
+def _observe(sim: Simulator, mission: Mission, watches: list[_Watch]) -> None:
+    """Contacts and touchdown speed for the attempt in progress."""
+    i = mission.s.target_index
+    if i >= len(watches) or mission.phase in (
+        Phase.TAKEOFF,
+        Phase.TRANSIT,
+        Phase.ARM,
+        Phase.STREAM,
+    ):
+        return
+    w, a = watches[i], mission.attempt
+    c = sim.contacts()
+    w.crash.update(c.body_or_prop)
+    target = f"plane{i + 1}"
+    if w.first_contact_speed is None and target in c.pads:
+        w.first_contact_speed = float(np.linalg.norm(sim.odometry().velocity_mps))
+    if mission.phase == Phase.REST and w.rest_start_pads is None:
+        w.rest_start_pads = sim.pad_positions_m().mean(axis=0)
+    if mission.phase == Phase.REST:
+        w.rest_end_pads = sim.pad_positions_m().mean(axis=0)  # type: ignore[attr-defined]
+        w.rest_pads_on = tuple(p == target for p in c.pads)  # type: ignore[attr-defined]
+        w.rest_tilt = sim.tilt_deg()  # type: ignore[attr-defined]
+    del a
+
+
+def _judge(
+    cfg: VehicleConfig, scenario: Scenario, mission: Mission, watches: list[_Watch], i: int
+) -> LandingOutcome:
+    plane, a, w = scenario.planes[i], mission.s.attempts[i], watches[i]
+    refused = a.outcome == "refused"
+    base = {
+        "slope_deg": plane.slope_deg,
+        "aspect_deg": plane.aspect_deg % 360.0,
+        "est_slope_deg": a.est_slope_deg,
+        "est_aspect_deg": a.est_aspect_deg,
+        "touchdown_speed_mps": w.first_contact_speed,
+    }
+    if a.outcome in ("refused", "aborted", "pending") or w.rest_start_pads is None:
+        correct = plane.slope_deg > max_landing_slope_deg(cfg) if refused else None
+        return LandingOutcome(
+            **base,
+            attempted=not refused,
+            landed=False,
+            failure=f"{a.outcome}: {a.reason}" if a.reason else a.outcome,
+            pads_in_contact=(False, False),
+            tilt_at_rest_deg=None,
+            slide_m=None,
+            descent_time_s=None,
+            correctly_refused=correct,
+        )
+    pads_on = getattr(w, "rest_pads_on", (False, False))
+    tilt = float(getattr(w, "rest_tilt", math.nan))
+    slide = float(np.linalg.norm(w.rest_end_pads - w.rest_start_pads))
+    failures = []
+    if not all(pads_on):
+        failures.append("pads not both on the target plane")
+    if w.crash:
+        failures.append("body or propeller contact: " + ", ".join(sorted(w.crash)))
+    if not tilt < MAX_TILT_AT_REST_DEG:
+        failures.append(f"tilt at rest {tilt:.1f} deg")
+    if not slide < MAX_SLIDE_M:
+        failures.append(f"slide {slide * 100:.1f} cm")
+    descent = (
+        a.touchdown_s - a.descent_start_s
+        if a.touchdown_s is not None and a.descent_start_s is not None
+        else None
+    )
+    return LandingOutcome(
+        **base,
+        attempted=True,
+        landed=not failures,
+        failure="; ".join(failures) or None,
+        pads_in_contact=(bool(pads_on[0]), bool(pads_on[1])),
+        tilt_at_rest_deg=tilt,
+        slide_m=slide,
+        descent_time_s=descent,
+    )
+
+
+def _record(
+    rec: _Recorder,
+    sim: Simulator,
+    odom,
+    mission: Mission,
+    leg: LegOutput | None,
+    autopilot: Autopilot,
+    scenario: Scenario,
+    n_valid: int,
+) -> None:
+    i = min(mission.s.target_index, len(scenario.planes) - 1)
+    plane = scenario.planes[i]
+    p, v = odom.position_m, odom.velocity_mps
+    rec.add(
+        t=sim.time_s,
+        x=p[0],
+        y=p[1],
+        z=p[2],
+        vx=v[0],
+        vy=v[1],
+        vz=v[2],
+        yaw=odom.yaw_rad,
+        tilt_deg=math.degrees(odom.tilt_rad),
+        yaw_sp=_nan(mission.s.yaw_sp_rad),
+        yaw_target=_nan(leg.yaw_target_rad if leg else None),
+        servo_target=sim.servo_target_rad,
+        servo_actual=sim.servo_angle_rad,
+        leg_left=sim.leg_angles_rad[0],
+        leg_right=sim.leg_angles_rad[1],
+        pad_distance_est=_nan(leg.pad_distance_m if leg else None),
+        est_slope_deg=_nan(leg.slope_deg if leg else None),
+        est_aspect_deg=_nan(leg.aspect_deg if leg else None),
+        true_slope_deg=plane.slope_deg,
+        true_aspect_deg=plane.aspect_deg % 360.0,
+        n_valid=n_valid,
+        phase=PHASES.index(mission.phase.value),
+        target=i,
+        armed=float(autopilot.armed),
+        thrust_n=float(sum(sim.rotor_thrusts_n)),
+    )
