@@ -111,8 +111,11 @@ def build_parser() -> argparse.ArgumentParser:
             if err.name != module:  # a real missing dependency must not hide silently
                 raise
             continue
-        p = sub.add_parser(name, parents=[common], help=help_, description=help_,
-                           conflict_handler="resolve")
+        p = sub.add_parser(name, help=help_, description=help_, conflict_handler="resolve")
+        p.add_argument(
+            "--config", type=Path, default=None, help="vehicle TOML (default: the packaged QAV250)"
+        )
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
         add(p)
         p.set_defaults(run=run_)
     return parser
