@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: run test lint bench clean
+.PHONY: run design test lint bench clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -12,10 +12,13 @@ $(STAMP): pyproject.toml
 	touch $@
 
 run: $(STAMP)
+	$(VENV)/bin/qr01 simulate --out runs/latest
+
+design: $(STAMP)
 	$(VENV)/bin/qr01 design --out out/design
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests bench
+	$(VENV)/bin/ruff check .
 
 test: lint
 	$(VENV)/bin/pytest
@@ -25,4 +28,4 @@ bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) out runs .pytest_cache .ruff_cache
