@@ -33,8 +33,8 @@ from qr01.design.linkage import (
     LinkageGeometry,
     contact_range,
     forward,
+    forward_scalar,
     inverse,
-    leg_segments_body,
 )
 from qr01.perception.estimate import estimate_plane
 from qr01.perception.frame import ToFFrame
@@ -58,16 +58,17 @@ def max_landing_slope_deg(cfg: VehicleConfig) -> float:
     return math.degrees(min(reach, env.max_slope_rad)) - cfg.leg_control.envelope_margin_deg
 
 
-def pad_distance(
-    geom: LinkageGeometry,
-    cfg: VehicleConfig,
-    servo_rad: float,
-    normal_body: NDArray,
-    point_body: NDArray,
-) -> float:
+def pad_distance(geom: LinkageGeometry, cfg: VehicleConfig, servo_rad: float,
+                 normal_body: NDArray, point_body: NDArray) -> float:
     """Lowest pad surface to a plane, both in the body frame (m); negative if below it."""
-    pads = leg_segments_body(geom, cfg.gear.servo_axis_body_m, servo_rad).pads
-    return float(np.min((pads - point_body) @ normal_body)) - cfg.gear.pad_radius_m
+    _, _, _, left, right = forward_scalar(geom, servo_rad)
+    ax, ay, az = cfg.gear.servo_axis_body_m
+    nx, ny, nz = (float(v) for v in normal_body)
+    px, py, pz = (float(v) for v in point_body)
+    # gear frame (x right, y up) -> body: y = y_axis - x_gear, z = z_axis + y_gear
+    heights = [nx * (ax - px) + ny * (ay - pad[0] - py) + nz * (az + pad[1] - pz)
+               for pad in (left, right)]
+    return min(heights) - cfg.gear.pad_radius_m
 
 
 def thesis_pad_distance(

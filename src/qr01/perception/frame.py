@@ -126,6 +126,9 @@ class ToFFrame:
         dist, why = _as_vector(distance_mm, "distance_mm", n_zones)
         if why is not None:
             return cls.invalid(why, t, n_zones)
+        fast = _as_uint8(target_status, n_zones)
+        if fast is not None:  # the driver's own type: nothing to check
+            return cls(_readonly(dist), _readonly(fast), t, None)
         stat, why = _as_vector(target_status, "target_status", n_zones)
         if why is not None:
             return cls.invalid(why, t, n_zones)
@@ -167,6 +170,17 @@ def _safe_time(t: Any) -> float:
     except (TypeError, ValueError):
         return 0.0
     return v if math.isfinite(v) else 0.0
+
+
+def _as_uint8(x: Any, n: int) -> NDArray[np.uint8] | None:
+    """A copy of ``x`` if it already is a uint8 vector of length n (numpy or ctypes), else None."""
+    try:
+        a = np.asarray(x) if not isinstance(x, list | tuple) else None
+    except Exception:  # an object numpy cannot look at: the slow path reports it
+        return None
+    if a is None or a.dtype != np.uint8 or a.shape != (n,):
+        return None
+    return a.copy()
 
 
 def _as_vector(x: Any, name: str, n: int) -> tuple[NDArray[np.float64], str | None]:

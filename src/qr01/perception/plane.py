@@ -15,8 +15,10 @@ Robust fit (for zones that see the floor beyond the plane's edge, a leg, or mult
 2. Rousseeuw's scale estimate from that median, sigma = 1.4826 (1 + 5 / (N - 3)) sqrt(med),
    and inliers |r| <= 2.5 sigma (never below ``threshold_floor_m``, so that noise-free data keep
    every point).
-3. Least-squares refit (the SVD above) on the inliers, then ``refits`` rounds of: inliers
-   |r| <= 3 sigma_rms of the current inliers, refit.
+3. Least-squares refit on the inliers (the same total least squares, computed by the
+   eigen-decomposition of the 3x3 scatter matrix, which is faster than the SVD and equal to
+   it within 1e-15 here), then ``refits`` rounds of: inliers |r| <= 3 sigma_rms of the
+   current inliers, refit.
 
 On clean data step 3 keeps nearly every point, so the result is the SVD fit's (the benchmark
 shows the error within a few per cent of it); with outliers the least-squares step only sees
@@ -289,6 +291,26 @@ def _svd(points: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     return centroid, s, vt
 
 
+def _eig(points: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Same as :func:`_svd` via the 3x3 scatter matrix's eigen-decomposition (faster).
+
+    S_k = sqrt(eigenvalues), rows of vt = eigenvectors, both in descending order. Squaring
+    the matrix squares its condition number: the normal's error grows as eps S_1^2 / S_2^2,
+    ~1e-15 for any zone grid that is not rejected as collinear, so the robust fit's repeated
+    refits use this and the thesis's method keeps the SVD.
+    """
+    centroid = points.mean(axis=0)
+    centred = points - centroid
+    scatter = centred.T @ centred
+    if not np.isfinite(scatter).all():  # LAPACK can loop forever on inf/NaN
+        return centroid, np.full(3, np.nan), np.full((3, 3), np.nan)
+    try:
+        w, v = np.linalg.eigh(scatter)
+    except np.linalg.LinAlgError:
+        return centroid, np.full(3, np.nan), np.full((3, 3), np.nan)
+    return centroid, np.sqrt(np.maximum(w[::-1], 0.0)), v[:, ::-1].T
+
+
 def _finalise(
     points: NDArray,
     inl: NDArray[np.bool_],
@@ -520,7 +542,9 @@ def _lmeds(p: NDArray, idx: NDArray[np.intp]) -> tuple[NDArray, float] | None:
     if not ok.any():
         return None
     nrm /= np.where(ok, length, 1.0)[:, None]
-    resid = np.abs(nrm @ p.T - np.einsum("ij,ij->i", tri[:, 0], nrm)[:, None])  # (H, N)
+    # homogeneous form: one matmul gives every point's distance to every hypothesis, (H, N)
+    planes = np.concatenate([nrm, -np.einsum("ij,ij->i", tri[:, 0], nrm)[:, None]], axis=1)
+    resid = np.abs(planes @ np.concatenate([p, np.ones((n, 1))], axis=1).T)
     h = min((n + 4) // 2, n - 1)  # Rousseeuw's h = floor((N + p + 1) / 2), p = 3
     kth = np.partition(resid, h - 1, axis=1)[:, h - 1]
     kth[~ok] = np.inf
@@ -540,7 +564,7 @@ def _robust(
     k = len(q)
     inl = np.ones(k, dtype=bool)
     if k < MIN_ROBUST_POINTS:
-        return inl, _svd(q)
+        return inl, _eig(q)
     idx = (
         _triplets(rng.random((n_hypotheses, 3)), k)
         if rng is not None
@@ -553,7 +577,7 @@ def _robust(
         cand = resid <= max(2.5 * sigma, floor)
         if np.count_nonzero(cand) >= 3:
             inl = cand
-    fit = _svd(q[inl])
+    fit = _eig(q[inl])
     for _ in range(refits):
         resid = np.abs((q - fit[0]) @ fit[2][2])
         r_in = resid[inl]
@@ -562,7 +586,7 @@ def _robust(
         if np.count_nonzero(cand) < 3 or np.array_equal(cand, inl):
             break
         inl = cand
-        fit = _svd(q[inl])
+        fit = _eig(q[inl])
     return inl, fit
 
 

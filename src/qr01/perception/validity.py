@@ -83,6 +83,13 @@ def zone_validity(
     if frame.reason is not None:
         return ZoneValidity(np.zeros(n, bool), np.full(n, ZoneReason.FRAME, np.uint8))
     r = frame.distance_mm * 1e-3
+    status_ok = _status_table(tuple(tof.valid_status))[frame.target_status]
+    # NaN compares False, so this one expression rejects every failure mode at once
+    ok = status_ok & (r >= tof.min_range_m) & (r <= min(tof.max_range_m, tof.gate_m))
+    if shadow is not None and shadow.shape == (n,):
+        ok &= ~shadow
+    if ok.all():  # the common case: no reason to work out
+        return ZoneValidity(ok, np.zeros(n, dtype=np.uint8))
     reasons = np.zeros(n, dtype=np.uint8)
     # assigned from the lowest precedence up, so the strongest reason is the one left
     if shadow is not None and shadow.shape == (n,):
@@ -93,8 +100,8 @@ def zone_validity(
     reasons[(r > 0.0) & (r < tof.min_range_m)] = ZoneReason.BELOW_MIN
     reasons[r <= 0.0] = ZoneReason.NON_POSITIVE
     reasons[~np.isfinite(r)] = ZoneReason.NOT_FINITE
-    reasons[~_status_table(tuple(tof.valid_status))[frame.target_status]] = ZoneReason.STATUS
-    return ZoneValidity(reasons == ZoneReason.VALID, reasons)
+    reasons[~status_ok] = ZoneReason.STATUS
+    return ZoneValidity(ok, reasons)
 
 
 def describe_reasons(reasons: NDArray[np.uint8]) -> str:

@@ -28,6 +28,7 @@ from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.world import Scenario
 
 MISSION_HZ = 50.0
+RECORD_EVERY = 2  # time series at 25 Hz: enough for the plots, half the logging cost
 MAX_TILT_AT_REST_DEG = 5.0
 MAX_SLIDE_M = 0.02
 PHASES = [p.value for p in Phase]
@@ -229,7 +230,9 @@ def run_mission(
             odom = state["odom"] = sim.odometry()
             mission.update(t, odom, state["leg"], mission_every * ctrl_dt)
             _observe(sim, mission, watches)
-            _record(rec, sim, odom, mission, state["leg"], autopilot, scenario, state["n_valid"])
+            if k % (RECORD_EVERY * mission_every) == 0:
+                _record(rec, sim, odom, mission, state["leg"], autopilot, scenario,
+                        state["n_valid"])
             if progress is not None:
                 progress(t, mission.phase.value, min(mission.s.target_index + 1, len(targets)))
         p, v, q, w = sim.state_lists()
