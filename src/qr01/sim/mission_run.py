@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -32,6 +32,23 @@ RECORD_EVERY = 2  # time series at 25 Hz: enough for the plots, half the logging
 MAX_TILT_AT_REST_DEG = 5.0
 MAX_SLIDE_M = 0.02
 PHASES = [p.value for p in Phase]
+
+
+class RunObserver(Protocol):
+    """Something that watches a run (video, snapshots, MCAP): every method is optional.
+
+    ``on_start(sim, scenario)`` once; ``on_frame(t, frame, leg)`` after each ToF frame and
+    leg-controller update; ``on_record(t, sim, odom, mission, leg)`` at the time-series rate
+    (25 Hz); ``on_finish(result)`` once with the :class:`RunResult`. Observers must not change
+    the simulation: a run with observers equals one without.
+    """
+
+
+def _notify(observers: Sequence[object], name: str, *args: Any) -> None:
+    for ob in observers:
+        fn = getattr(ob, name, None)
+        if fn is not None:
+            fn(*args)
 
 
 class SimVehicle:
@@ -180,6 +197,7 @@ def run_mission(
     *,
     max_time_s: float | None = None,
     progress: Callable[[float, str, int], None] | None = None,
+    observers: Sequence[object] = (),
 ) -> RunResult:
     """Fly the mission over every plane of ``scenario`` and judge each landing.
 
@@ -192,6 +210,8 @@ def run_mission(
         Simulated-time budget (default: generous, per plane).
     progress : callable, optional
         Called with (simulated time, phase name, plane number) at the mission rate.
+    observers : sequence of RunObserver
+        Notified at start, per frame, per record and at the end.
 
     An interrupt (Ctrl-C) ends the loop cleanly: the result holds what was flown, with
     ``interrupted`` set, so the caller can still write it.
@@ -224,6 +244,8 @@ def run_mission(
             leg = legs.update(frame, state["odom"])
             state["leg"], state["n_valid"] = leg, leg.estimate.n_valid
             sim.set_servo_target(leg.servo_target_rad)
+            if observers:
+                _notify(observers, "on_frame", t, frame, leg)
             t0 = time.perf_counter()
             split["control"] += t0 - t1
         if k % mission_every == 0:
@@ -231,8 +253,11 @@ def run_mission(
             mission.update(t, odom, state["leg"], mission_every * ctrl_dt)
             _observe(sim, mission, watches)
             if k % (RECORD_EVERY * mission_every) == 0:
-                _record(rec, sim, odom, mission, state["leg"], autopilot, scenario,
-                        state["n_valid"])
+                _record(
+                    rec, sim, odom, mission, state["leg"], autopilot, scenario, state["n_valid"]
+                )
+                if observers:
+                    _notify(observers, "on_record", t, sim, odom, mission, state["leg"])
             if progress is not None:
                 progress(t, mission.phase.value, min(mission.s.target_index + 1, len(targets)))
         p, v, q, w = sim.state_lists()
@@ -242,6 +267,7 @@ def run_mission(
         sim.step(nstep)
         split["physics"] += time.perf_counter() - t1
 
+    _notify(observers, "on_start", sim, scenario)
     k = 0
     try:
         while not mission.done and sim.time_s < budget:
