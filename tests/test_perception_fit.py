@@ -97,7 +97,15 @@ def test_noise_free_frames_are_recovered_exactly(cfg, geom, rays, slope, aspect,
     d = synth_mm(rays, slope, aspect, height)
     frame = ToFFrame.from_arrays(d, np.full(64, 5))
     est = estimate_plane(frame, geom, cfg, servo_rad=0.0, method=method)
-    check_exact(est, slope, aspect, height)
+    in_gate = d <= cfg.tof.gate_m * 1000.0
+    rows, cols = np.nonzero(in_gate.reshape(8, 8))
+    if in_gate.sum() < 3:
+        # e.g. level ground 3.5 m down: even the centre zones, 4 deg off vertical, see 3.51 m
+        assert not est.valid and "above_gate" in est.reason
+    elif len(set(rows)) == 1 or len(set(cols)) == 1:
+        assert not est.valid and "collinear" in est.reason
+    else:
+        check_exact(est, slope, aspect, height)
 
 
 @pytest.mark.parametrize(

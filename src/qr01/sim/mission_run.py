@@ -277,9 +277,11 @@ def run_mission(
         interrupted = True
     wall = time.perf_counter() - wall0
     landings = [_judge(cfg, scenario, mission, watches, i) for i in range(len(targets))]
-    return RunResult(
+    result = RunResult(
         landings, sim.time_s, wall, rec.arrays(), sim.gear, scenario.seed, split, interrupted
     )
+    _notify(observers, "on_finish", result)
+    return result
 
 
 def _observe(sim: Simulator, mission: Mission, watches: list[_Watch]) -> None:
