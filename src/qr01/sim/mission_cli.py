@@ -41,6 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=None, help="run folder (default runs/<timestamp>/)"
     )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--trial", default=None, metavar="SEED:INDEX",
+                        help="re-run trial INDEX of a campaign seeded SEED (qr01 campaign)")
+    parser.add_argument("--slope-deg", default="0:25", metavar="A:B",
+                        help="with --trial: the campaign's slope range [deg] (default 0:25)")
+    parser.add_argument("--video", action="store_true",
+                        help="render an MP4 (or GIF) and phase snapshots into the run folder")
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -62,6 +68,23 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     return Scenario(planes=base.planes, wind=wind, seed=args.seed, tof_noise=not args.no_tof_noise)
 
 
+def observers_for(args: argparse.Namespace, cfg: VehicleConfig, out: Path) -> list[object]:
+    """Recorders that watch the run: MCAP always, video and snapshots with ``--video``."""
+    obs: list[object] = []
+    try:
+        from qr01.log.mcap_log import McapRecorder
+    except ModuleNotFoundError as err:
+        if err.name != "qr01.log.mcap_log":
+            raise
+    else:
+        obs.append(McapRecorder(cfg, out / "run.mcap"))
+    if getattr(args, "video", False):
+        from qr01.log.render import VideoRecorder
+
+        obs.append(VideoRecorder(cfg, out))
+    return obs
+
+
 def write_run(result: RunResult, out: Path, plots: bool = True) -> list[Path]:
     """summary.json, timeseries.parquet and the figures into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -71,6 +94,13 @@ def write_run(result: RunResult, out: Path, plots: bool = True) -> list[Path]:
     ]
     if plots and len(result.series["t"]):
         files += plot_run(result.series, PHASES, out)
+    try:
+        from qr01.log.report import write_report
+    except ModuleNotFoundError as err:
+        if err.name != "qr01.log.report":
+            raise
+    else:
+        files.append(write_report(out, result))
     return files
 
 
@@ -155,7 +185,9 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         def progress(t: float, phase: str, plane: int) -> None:
             bar.update(task, completed=t, phase=phase, plane=plane)
 
-        result = run_mission(cfg, scenario, args.gear, max_time_s=budget, progress=progress)
+        out.mkdir(parents=True, exist_ok=True)
+        result = run_mission(cfg, scenario, args.gear, max_time_s=budget, progress=progress,
+                             observers=observers_for(args, cfg, out))
     files = write_run(result, out, plots=not args.no_plots)
     if args.json:
         dump_json(result.summary())
