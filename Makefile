@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed-dev
 .PHONY: run design test lint bench clean
 
 $(STAMP): pyproject.toml
+	bash scripts/system-deps.sh
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[dev]"

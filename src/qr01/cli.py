@@ -28,6 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "perceive": ("qr01.perception.cli", "fit the landing plane to one ToF frame"),
     "stand": ("qr01.sim.stand", "will it stand: set the legs, rest on a slope, motors off"),
     "simulate": ("qr01.sim.mission_cli", "the landing mission in simulation"),
+    "campaign": ("qr01.campaign.cli", "many randomized landings: success vs slope, failures"),
+    "view": ("qr01.sim.view", "MuJoCo's interactive viewer following a live run"),
 }
 
 console = Console(stderr=True)

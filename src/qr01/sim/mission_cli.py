@@ -57,6 +57,10 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     ScenarioError
         Naming the flag that is out of range.
     """
+    if getattr(args, "trial", None):
+        from qr01.campaign.scenarios import trial_scenario
+
+        return trial_scenario(args.trial, args.slope_deg, args.wind_mps)
     base = (
         thesis_world(args.seed)
         if args.planes is None
