@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -23,14 +23,13 @@ from qr01.control.flight import PositionSetpoint
 from qr01.control.leg_controller import LegController, max_landing_slope_deg
 from qr01.control.mission import Mission, Phase, Target
 from qr01.ports import LegOutput
+from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import GearMode
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.world import Scenario
 
 MISSION_HZ = 50.0
 RECORD_EVERY = 2  # time series at 25 Hz: enough for the plots, half the logging cost
-MAX_TILT_AT_REST_DEG = 5.0
-MAX_SLIDE_M = 0.02
 PHASES = [p.value for p in Phase]
 
 
@@ -95,15 +94,6 @@ class LandingOutcome:
     slide_m: float | None
     descent_time_s: float | None
     correctly_refused: bool | None = None
-
-
-@dataclass
-class _Watch:
-    """Physics observations during one attempt."""
-
-    crash: set[str] = field(default_factory=set)
-    first_contact_speed: float | None = None
-    rest_start_pads: np.ndarray | None = None
 
 
 @dataclass
@@ -227,7 +217,8 @@ def run_mission(
     tof_every = max(1, round(1.0 / cfg.tof.rate_hz / ctrl_dt))
     mission_every = max(1, round(1.0 / MISSION_HZ / ctrl_dt))
     budget = max_time_s or 60.0 + 90.0 * len(targets)
-    rec, watches = _Recorder(), [_Watch() for _ in targets]
+    rec = _Recorder()
+    judge = PhysicsJudge(scenario, min_rest_s=0.5 * cfg.mission.rest_s)
     split = {"physics": 0.0, "sensing": 0.0, "control": 0.0}
     wall0 = time.perf_counter()
     interrupted = False
@@ -251,7 +242,7 @@ def run_mission(
         if k % mission_every == 0:
             odom = state["odom"] = sim.odometry()
             mission.update(t, odom, state["leg"], mission_every * ctrl_dt)
-            _observe(sim, mission, watches)
+            judge.observe(sim, autopilot.armed)
             if k % (RECORD_EVERY * mission_every) == 0:
                 _record(
                     rec, sim, odom, mission, state["leg"], autopilot, scenario, state["n_valid"]
@@ -276,7 +267,7 @@ def run_mission(
     except KeyboardInterrupt:
         interrupted = True
     wall = time.perf_counter() - wall0
-    landings = [_judge(cfg, scenario, mission, watches, i) for i in range(len(targets))]
+    landings = [_outcome(cfg, scenario, mission, judge, i) for i in range(len(targets))]
     result = RunResult(
         landings, sim.time_s, wall, rec.arrays(), sim.gear, scenario.seed, split, interrupted
     )
@@ -284,82 +275,36 @@ def run_mission(
     return result
 
 
-def _observe(sim: Simulator, mission: Mission, watches: list[_Watch]) -> None:
-    """Contacts and touchdown speed for the attempt in progress."""
-    i = mission.s.target_index
-    if i >= len(watches) or mission.phase in (
-        Phase.TAKEOFF,
-        Phase.TRANSIT,
-        Phase.ARM,
-        Phase.STREAM,
-    ):
-        return
-    w, a = watches[i], mission.attempt
-    c = sim.contacts()
-    w.crash.update(c.body_or_prop)
-    target = f"plane{i + 1}"
-    if w.first_contact_speed is None and target in c.pads:
-        w.first_contact_speed = float(np.linalg.norm(sim.odometry().velocity_mps))
-    if mission.phase == Phase.REST and w.rest_start_pads is None:
-        w.rest_start_pads = sim.pad_positions_m().mean(axis=0)
-    if mission.phase == Phase.REST:
-        w.rest_end_pads = sim.pad_positions_m().mean(axis=0)  # type: ignore[attr-defined]
-        w.rest_pads_on = tuple(p == target for p in c.pads)  # type: ignore[attr-defined]
-        w.rest_tilt = sim.tilt_deg()  # type: ignore[attr-defined]
-    del a
-
-
-def _judge(
-    cfg: VehicleConfig, scenario: Scenario, mission: Mission, watches: list[_Watch], i: int
+def _outcome(
+    cfg: VehicleConfig, scenario: Scenario, mission: Mission, judge: PhysicsJudge, i: int
 ) -> LandingOutcome:
-    plane, a, w = scenario.planes[i], mission.s.attempts[i], watches[i]
+    """The physics verdict joined with what the mission did (refusal, estimates, timing)."""
+    plane, a = scenario.planes[i], mission.s.attempts[i]
+    v = judge.verdict(i)
     refused = a.outcome == "refused"
-    base = {
-        "slope_deg": plane.slope_deg,
-        "aspect_deg": plane.aspect_deg % 360.0,
-        "est_slope_deg": a.est_slope_deg,
-        "est_aspect_deg": a.est_aspect_deg,
-        "touchdown_speed_mps": w.first_contact_speed,
-    }
-    if a.outcome in ("refused", "aborted", "pending") or w.rest_start_pads is None:
-        correct = plane.slope_deg > max_landing_slope_deg(cfg) if refused else None
-        return LandingOutcome(
-            **base,
-            attempted=not refused,
-            landed=False,
-            failure=f"{a.outcome}: {a.reason}" if a.reason else a.outcome,
-            pads_in_contact=(False, False),
-            tilt_at_rest_deg=None,
-            slide_m=None,
-            descent_time_s=None,
-            correctly_refused=correct,
-        )
-    pads_on = getattr(w, "rest_pads_on", (False, False))
-    tilt = float(getattr(w, "rest_tilt", math.nan))
-    slide = float(np.linalg.norm(w.rest_end_pads - w.rest_start_pads))
-    failures = []
-    if not all(pads_on):
-        failures.append("pads not both on the target plane")
-    if w.crash:
-        failures.append("body or propeller contact: " + ", ".join(sorted(w.crash)))
-    if not tilt < MAX_TILT_AT_REST_DEG:
-        failures.append(f"tilt at rest {tilt:.1f} deg")
-    if not slide < MAX_SLIDE_M:
-        failures.append(f"slide {slide * 100:.1f} cm")
+    if refused or a.outcome == "aborted" or not v.came_to_rest:
+        failure = f"{a.outcome}: {a.reason}" if a.reason else (v.failure or a.outcome)
+    else:
+        failure = v.failure
     descent = (
         a.touchdown_s - a.descent_start_s
         if a.touchdown_s is not None and a.descent_start_s is not None
         else None
     )
     return LandingOutcome(
-        **base,
-        attempted=True,
-        landed=not failures,
-        failure="; ".join(failures) or None,
-        pads_in_contact=(bool(pads_on[0]), bool(pads_on[1])),
-        tilt_at_rest_deg=tilt,
-        slide_m=slide,
+        slope_deg=plane.slope_deg,
+        aspect_deg=plane.aspect_deg % 360.0,
+        est_slope_deg=a.est_slope_deg,
+        est_aspect_deg=a.est_aspect_deg,
+        attempted=not refused,
+        landed=v.landed and not refused,
+        failure=failure,
+        pads_in_contact=v.pads_in_contact,
+        tilt_at_rest_deg=v.tilt_at_rest_deg,
+        touchdown_speed_mps=v.touchdown_speed_mps,
+        slide_m=v.slide_m,
         descent_time_s=descent,
+        correctly_refused=(plane.slope_deg > max_landing_slope_deg(cfg)) if refused else None,
     )
 
 
