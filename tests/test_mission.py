@@ -38,8 +38,9 @@ def test_default_mission_lands_three_planes(cfg):
     for o in res.landings:
         assert o.landed and o.pads_in_contact == (True, True)
         assert o.tilt_at_rest_deg < 5.0 and o.slide_m < 0.02
-        assert abs(o.est_slope_deg - o.slope_deg) < 1.0
-        assert abs((o.est_aspect_deg - o.aspect_deg + 180) % 360 - 180) < 3.0
+        # ToF noise max(7.5 mm, 2.5 % r): about 0.8 deg of slope noise per frame at 1 m
+        assert abs(o.est_slope_deg - o.slope_deg) < 2.0
+        assert abs((o.est_aspect_deg - o.aspect_deg + 180) % 360 - 180) < 6.0
         assert o.touchdown_speed_mps < 0.5
     s = res.summary()
     assert SUMMARY_KEYS <= set(s["landings"][0])

@@ -134,7 +134,7 @@ def test_tof_matches_analytic_plane(cfg, slope, aspect, noise):
     if not noise:
         np.testing.assert_allclose(got, expected, atol=0.6e-3)  # mm rounding
     else:
-        sigma = 0.004 + 0.01 * expected
+        sigma = np.maximum(0.004, 0.01 * expected)
         z = (got - expected) / sigma
         assert abs(z.mean()) < 0.5 and 0.7 < z.std() < 1.3
 

@@ -142,8 +142,10 @@ class ToFConfig(_Section):
     gate_m: float = Field(3.5, gt=0.0, le=10.0, description="Thesis's extra range gate (m).")
     rate_hz: float = Field(15.0, gt=0.0, le=60.0)
     valid_status: tuple[int, ...] = (5, 9)
-    noise_sigma_m: float = Field(0.0, ge=0.0, le=1.0, description="Range noise at 0 m (m).")
-    noise_sigma_per_m: float = Field(0.0, ge=0.0, le=1.0, description="Noise growth per m.")
+    noise_sigma_m: float = Field(0.0, ge=0.0, le=1.0, description="Range noise floor (m).")
+    noise_sigma_per_m: float = Field(
+        0.0, ge=0.0, le=1.0, description="Noise as a fraction of range; sigma = max(floor, f r)."
+    )
     dropout_prob: float = Field(0.0, ge=0.0, le=1.0)
     i2c_bus: int = Field(1, ge=0, le=20)
     i2c_address: int = Field(0x29, ge=0x03, le=0x77)
@@ -229,6 +231,11 @@ class LegControlConfig(_Section):
     )
     useful_height_m: float = Field(
         3.0, gt=0.0, le=10.0, description="Above this plane distance the yaw target is held."
+    )
+    freeze_below_m: float = Field(
+        0.25, ge=0.0, le=3.0,
+        description="Below this pad distance the servo and yaw targets are held: "
+        "the footprint is tiny, the legs are in view and the noise floor dominates.",
     )
 
 

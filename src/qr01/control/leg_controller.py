@@ -16,8 +16,11 @@ Per frame:
 5. pad distance: the lowest pad (forward kinematics of the filtered command) to the plane,
    minus the pad radius (the 3-D form of eq 51-53, see :func:`thesis_pad_distance`).
 
-Planes steeper than the gear can take (the tighter of the linkage's reach and the design
-envelope, minus a margin) are reported as ``out_of_envelope`` and the legs are not moved.
+Below ``freeze_below_m`` of pad distance the servo and yaw targets are held at their last
+values, until a take-off lifts the pads clearly above it again. So close, the footprint is a
+few centimetres wide, the legs fill part of it and the sensor's noise floor (7.5 mm) is a
+large fraction of the range: new estimates are worse than the last good one (measured: an
+18 deg plane read as 25.6 deg at touchdown).
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ from qr01.perception.zones import ZoneGeometry
 from qr01.ports import LegOutput, Odometry
 
 LEVEL_SLOPE_DEG = 1.0  # below this the aspect is noise: keep the heading
+THAW_MARGIN_M = 0.15
+THAW_FRAMES = 3
 
 
 def wrap_pi(angle: float) -> float:
@@ -58,16 +63,22 @@ def max_landing_slope_deg(cfg: VehicleConfig) -> float:
     return math.degrees(min(reach, env.max_slope_rad)) - cfg.leg_control.envelope_margin_deg
 
 
-def pad_distance(geom: LinkageGeometry, cfg: VehicleConfig, servo_rad: float,
-                 normal_body: NDArray, point_body: NDArray) -> float:
+def pad_distance(
+    geom: LinkageGeometry,
+    cfg: VehicleConfig,
+    servo_rad: float,
+    normal_body: NDArray,
+    point_body: NDArray,
+) -> float:
     """Lowest pad surface to a plane, both in the body frame (m); negative if below it."""
     _, _, _, left, right = forward_scalar(geom, servo_rad)
     ax, ay, az = cfg.gear.servo_axis_body_m
     nx, ny, nz = (float(v) for v in normal_body)
     px, py, pz = (float(v) for v in point_body)
     # gear frame (x right, y up) -> body: y = y_axis - x_gear, z = z_axis + y_gear
-    heights = [nx * (ax - px) + ny * (ay - pad[0] - py) + nz * (az + pad[1] - pz)
-               for pad in (left, right)]
+    heights = [
+        nx * (ax - px) + ny * (ay - pad[0] - py) + nz * (az + pad[1] - pz) for pad in (left, right)
+    ]
     return min(heights) - cfg.gear.pad_radius_m
 
 
@@ -107,6 +118,9 @@ class LegController:
         self.servo_cmd_rad = initial_servo_rad
         self.yaw_target_rad: float | None = None
         self._last_time: float | None = None
+        self._held: tuple[float, float] | None = None
+        self._frozen = False
+        self._above = 0
 
     def _servo_for(self, normal_body: NDArray) -> float:
         theta = math.atan2(normal_body[1], normal_body[2])
@@ -165,11 +179,28 @@ class LegController:
             self._last_time = t
             why = f"slope {slope:.1f} deg beyond the gear's {self.max_slope_deg:.1f} deg"
             return self._output(t, "out_of_envelope", why, est, slope, aspect)
-        if slope >= LEVEL_SLOPE_DEG:
-            self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
-        elif self.yaw_target_rad is None:
-            self.yaw_target_rad = odom.yaw_rad
-        self._filter(self._servo_for(est.normal), t)
+        if self._frozen:  # keep what the gear was set for; only the pad distance follows
+            slope, aspect = self._held
+        else:
+            if slope >= LEVEL_SLOPE_DEG:
+                self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
+            elif self.yaw_target_rad is None:
+                self.yaw_target_rad = odom.yaw_rad
+            self._filter(self._servo_for(est.normal), t)
+            self._held = (slope, aspect)
         self._last_time = t
         dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
+        self._update_freeze(dist)
         return self._output(t, "ok", None, est, slope, aspect, dist)
+
+    def _update_freeze(self, pad_distance_m: float) -> None:
+        """Freeze below ``freeze_below_m`` of pad distance; thaw only after three frames well
+        above it (a take-off), so that one bad fit near the ground cannot undo the freeze."""
+        limit = self.cfg.leg_control.freeze_below_m
+        if not self._frozen:
+            self._frozen = pad_distance_m < limit
+            self._above = 0
+            return
+        self._above = self._above + 1 if pad_distance_m > limit + THAW_MARGIN_M else 0
+        if self._above >= THAW_FRAMES:
+            self._frozen = False

@@ -51,6 +51,9 @@ class VehicleLink(Protocol):
     def landed(self) -> bool: ...
 
 
+LANDING_PHASES = frozenset({"align", "descend", "touchdown"})
+
+
 class Phase(StrEnum):
     """Mission phases, in order of a normal landing."""
 
@@ -105,6 +108,7 @@ class MissionState:
     last_servo_cmd: float | None = None
     last_estimate_s: float | None = None
     out_of_envelope_since: float | None = None
+    refused_estimate: tuple[float | None, float | None] | None = None
     attempts: list[Attempt] = field(default_factory=list)
 
 
@@ -167,6 +171,8 @@ class Mission:
         a = self.attempt
         if a.outcome == "pending":
             a.outcome, a.reason = outcome, reason
+            if outcome == "refused" and self.s.refused_estimate is not None:
+                a.est_slope_deg, a.est_aspect_deg = self.s.refused_estimate
         self.s.hold_xy = None
         self._go(Phase.CLIMB_BACK if outcome != "landed" else Phase.REST, t)
 
@@ -182,8 +188,12 @@ class Mission:
             return
         if leg.status in ("ok", "out_of_envelope"):
             self.s.last_estimate_s = t
-            self.attempt.est_slope_deg = leg.slope_deg
-            self.attempt.est_aspect_deg = leg.aspect_deg
+        if self.s.phase in LANDING_PHASES:
+            if leg.status == "ok":  # the estimate the gear is set for
+                self.attempt.est_slope_deg = leg.slope_deg
+                self.attempt.est_aspect_deg = leg.aspect_deg
+            elif leg.status == "out_of_envelope":
+                self.s.refused_estimate = (leg.slope_deg, leg.aspect_deg)
         self.s.out_of_envelope_since = (
             (self.s.out_of_envelope_since or t) if leg.status == "out_of_envelope" else None
         )

@@ -41,12 +41,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=None, help="run folder (default runs/<timestamp>/)"
     )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    parser.add_argument("--trial", default=None, metavar="SEED:INDEX",
-                        help="re-run trial INDEX of a campaign seeded SEED (qr01 campaign)")
-    parser.add_argument("--slope-deg", default="0:25", metavar="A:B",
-                        help="with --trial: the campaign's slope range [deg] (default 0:25)")
-    parser.add_argument("--video", action="store_true",
-                        help="render an MP4 (or GIF) and phase snapshots into the run folder")
+    parser.add_argument(
+        "--trial",
+        default=None,
+        metavar="SEED:INDEX",
+        help="re-run trial INDEX of a campaign seeded SEED (qr01 campaign)",
+    )
+    parser.add_argument(
+        "--slope-deg",
+        default="0:25",
+        metavar="A:B",
+        help="with --trial: the campaign's slope range [deg] (default 0:25)",
+    )
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="render an MP4 (or GIF) and phase snapshots into the run folder",
+    )
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -190,8 +201,14 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             bar.update(task, completed=t, phase=phase, plane=plane)
 
         out.mkdir(parents=True, exist_ok=True)
-        result = run_mission(cfg, scenario, args.gear, max_time_s=budget, progress=progress,
-                             observers=observers_for(args, cfg, out))
+        result = run_mission(
+            cfg,
+            scenario,
+            args.gear,
+            max_time_s=budget,
+            progress=progress,
+            observers=observers_for(args, cfg, out),
+        )
     files = write_run(result, out, plots=not args.no_plots)
     if args.json:
         dump_json(result.summary())

@@ -6,7 +6,8 @@ same thing. The vehicle's main body is excluded (the sensor sits inside it) but 
 pads are not: leg shadows come from the physics, not from the shadow model under test.
 
 Noise, dropout and status model (when the scenario turns noise on): each valid zone's range
-gets Gaussian noise of standard deviation ``noise_sigma_m + noise_sigma_per_m * r``; with
+gets Gaussian noise of standard deviation ``max(noise_sigma_m, noise_sigma_per_m * r)`` (the
+model of docs/perception.md: ST's +-15 mm / +-5 % ranging accuracy read as 2 sigma); with
 probability ``dropout_prob`` a zone reports status 255 (no target); a zone with no hit
 within ``max_range_m`` reports 255 and 0 mm; a hit nearer than ``min_range_m`` reports status
 4 (a "target phase" failure code of ST's driver) with its range, which perception must reject.
@@ -98,7 +99,7 @@ class ToFSimulator:
         status = np.full(r.shape, VALID_STATUS, dtype=np.uint8)
         hit = np.isfinite(r) & (r <= t.max_range_m)
         if self._noise:
-            sigma = t.noise_sigma_m + t.noise_sigma_per_m * np.nan_to_num(r)
+            sigma = np.maximum(t.noise_sigma_m, t.noise_sigma_per_m * np.nan_to_num(r))
             r = r + sigma * self._rng.standard_normal(r.shape)
             hit &= self._rng.random(r.shape) >= t.dropout_prob
         status[~hit] = NO_TARGET_STATUS
