@@ -290,3 +290,9 @@ def test_single_ray_samples_only_the_centre(cfg):
     centre_only = ShadowModel(cfg.gear, cfg.tof, samples_per_side=1).exact(math.radians(-90))
     cone = ShadowModel(cfg.gear, cfg.tof).exact(math.radians(-90))
     assert np.all(cone >= centre_only) and centre_only.any()
+
+
+def test_shadows_follow_a_mirrored_grid(cfg):
+    plain = shadow_mask(cfg, math.radians(-90.0)).reshape(8, 8)
+    flipped = shadow_mask(cfg, math.radians(-90.0), flip_columns=True).reshape(8, 8)
+    np.testing.assert_array_equal(flipped, plain[:, ::-1])

@@ -116,7 +116,11 @@ def estimate_plane(
         why = frame.reason or f"frame has {frame.n_zones} zones, geometry {n}"
         reasons = zone_validity(frame, cfg.tof).reasons if frame.n_zones == n else None
         return PlaneEstimate.no_estimate(f"bad frame: {why}", zone_reasons=reasons, method=method)
-    shadow = None if servo_rad is None else shadow_mask(cfg, servo_rad)
+    shadow = (
+        None
+        if servo_rad is None
+        else shadow_mask(cfg, servo_rad, flip_columns=geometry.flip_columns)
+    )
     mask, reasons = zone_validity(frame, cfg.tof, shadow)
     k = int(np.count_nonzero(mask))
     if k < 3:

@@ -30,7 +30,7 @@ Uncertainty (SPEC 9): with perpendicular noise sigma and in-plane scatter varian
 lambda_k = S_k^2 / N along the in-plane singular vectors v_k, to first order
 cov(n) = sigma^2 / N (v1 v1^T / lambda_1 + v2 v2^T / lambda_2) = sigma^2 sum_k v_k v_k^T / S_k^2,
 with sigma^2 estimated from the residuals as sum r^2 / (N - 3). Slope and aspect variances
-follow by the chain rule (derivatives along v1 and v2 by central differences).
+follow by the chain rule, with analytic gradients (:func:`_angles_with_cov`).
 """
 
 from __future__ import annotations
@@ -178,10 +178,10 @@ class PlaneEstimate:
         """JSON-ready summary (NaN as None): the keys ``qr01 perceive --json`` prints."""
 
         def num(v: float) -> float | None:
-            return None if not math.isfinite(v) else float(v)
+            return None if not math.isfinite(v) else float(v) + 0.0  # + 0.0: no "-0.0"
 
         def vec(v: NDArray) -> list[float | None] | None:
-            return None if not np.all(np.isfinite(v)) else [float(x) for x in v]
+            return None if not np.all(np.isfinite(v)) else [float(x) + 0.0 for x in v]
 
         out: dict[str, object] = {"valid": self.valid}
         if not self.valid:
@@ -296,8 +296,9 @@ def _eig(points: NDArray) -> tuple[NDArray, NDArray, NDArray]:
 
     S_k = sqrt(eigenvalues), rows of vt = eigenvectors, both in descending order. Squaring
     the matrix squares its condition number: the normal's error grows as eps S_1^2 / S_2^2,
-    ~1e-15 for any zone grid that is not rejected as collinear, so the robust fit's repeated
-    refits use this and the thesis's method keeps the SVD.
+    ~1e-15 for the zone grids met here (S_1 / S_2 < 10) but 1e-4 near the collinearity limit,
+    so the robust fit redoes a thin final set (S_2 < 0.01 S_1) with the SVD, and the thesis's
+    method always uses the SVD.
     """
     centroid = points.mean(axis=0)
     centred = points - centroid
@@ -564,7 +565,7 @@ def _robust(
     k = len(q)
     inl = np.ones(k, dtype=bool)
     if k < MIN_ROBUST_POINTS:
-        return inl, _eig(q)
+        return inl, _svd(q)
     idx = (
         _triplets(rng.random((n_hypotheses, 3)), k)
         if rng is not None
@@ -587,6 +588,8 @@ def _robust(
             break
         inl = cand
         fit = _eig(q[inl])
+    if not fit[1][1] >= 0.01 * fit[1][0]:  # thin point set: redo with the SVD's precision
+        fit = _svd(q[inl])
     return inl, fit
 
 

@@ -300,22 +300,29 @@ class ShadowModel:
         return self._union
 
 
-_MODELS: dict[tuple[GearConfig, ToFConfig, float], ShadowModel] = {}
+_MODELS: dict[tuple[GearConfig, ToFConfig, float, bool], ShadowModel] = {}
 
 
-def shadow_model(cfg: VehicleConfig) -> ShadowModel:
+def shadow_model(cfg: VehicleConfig, *, flip_columns: bool = False) -> ShadowModel:
     """The cached :class:`ShadowModel` of a vehicle (one per distinct gear and sensor)."""
-    key = (cfg.gear, cfg.tof, cfg.servo.range_deg)
+    key = (cfg.gear, cfg.tof, cfg.servo.range_deg, flip_columns)
     model = _MODELS.get(key)
     if model is None:
         if len(_MODELS) > 64:  # configs changed in a long session: do not grow without bound
             _MODELS.clear()
-        model = ShadowModel(cfg.gear, cfg.tof, servo_limit_rad=math.radians(cfg.servo.range_deg))
+        model = ShadowModel(
+            cfg.gear,
+            cfg.tof,
+            servo_limit_rad=math.radians(cfg.servo.range_deg),
+            flip_columns=flip_columns,
+        )
         _MODELS[key] = model
     return model
 
 
-def shadow_mask(cfg: VehicleConfig, servo_rad: float | None) -> NDArray[np.bool_]:
+def shadow_mask(
+    cfg: VehicleConfig, servo_rad: float | None, *, flip_columns: bool = False
+) -> NDArray[np.bool_]:
     """Zones hidden by the legs and pads at a servo angle, driver order; never raises.
 
     Parameters
@@ -325,10 +332,12 @@ def shadow_mask(cfg: VehicleConfig, servo_rad: float | None) -> NDArray[np.bool_
     servo_rad : float or None
         Servo angle (rad), clipped to the servo range and rounded to 0.5 deg for the cache.
         None: unknown, nothing masked; NaN: union over the whole range.
+    flip_columns : bool
+        Must match the :class:`~qr01.perception.zones.ZoneGeometry` in use.
 
     Returns
     -------
     ndarray of bool, shape (n_zones,)
         Read-only; True where a leg or pad hides any part of the zone's footprint.
     """
-    return shadow_model(cfg).mask(servo_rad)
+    return shadow_model(cfg, flip_columns=flip_columns).mask(servo_rad)
