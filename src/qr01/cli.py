@@ -30,6 +30,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("qr01.sim.mission_cli", "the landing mission in simulation"),
     "campaign": ("qr01.campaign.cli", "many randomized landings: success vs slope, failures"),
     "view": ("qr01.sim.view", "MuJoCo's interactive viewer following a live run"),
+    "sim": ("qr01.hw.px4sim", "sim serve: the simulation as a PX4 over MAVLink, in real time"),
+    "fly": ("qr01.hw.fly", "the landing mission on PX4 over MAVLink with real or sim devices"),
 }
 
 console = Console(stderr=True)

@@ -1,0 +1,73 @@
+"""The one place where PX4's frames meet ours.
+
+PX4 speaks NED (x north, y east, z down) for the local frame and FRD (x forward, y right, z
+down) for the body; QR01 uses ENU (x east, y north, z up) and FLU (x forward, y left, z up).
+Quaternions are (w, x, y, z) on both sides; yaw is from north clockwise in PX4 and from east
+counter-clockwise here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+# v_enu = ENU_FROM_NED @ v_ned; the same matrix maps back (it is its own inverse)
+ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+# v_flu = FLU_FROM_FRD @ v_frd; also its own inverse
+FLU_FROM_FRD = np.diag([1.0, -1.0, -1.0])
+
+
+def ned_to_enu(v: ArrayLike) -> NDArray[np.float64]:
+    """Vector (position, velocity, acceleration), NED -> ENU, shape (3,)."""
+    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+
+
+def enu_to_ned(v: ArrayLike) -> NDArray[np.float64]:
+    """Vector, ENU -> NED, shape (3,)."""
+    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+
+
+def frd_to_flu(v: ArrayLike) -> NDArray[np.float64]:
+    """Body vector (rates), FRD -> FLU, shape (3,)."""
+    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+
+
+def _matrix(q: NDArray) -> NDArray:
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _quat(r: NDArray) -> NDArray:
+    from qr01.control.flight import quat_from_matrix
+
+    return np.array(quat_from_matrix(r))
+
+
+def quat_ned_frd_to_enu_flu(q: ArrayLike) -> NDArray[np.float64]:
+    """Attitude: world(NED)-from-body(FRD) -> world(ENU)-from-body(FLU), (w, x, y, z)."""
+    r = ENU_FROM_NED @ _matrix(np.asarray(q, dtype=float)) @ FLU_FROM_FRD
+    return _quat(r)
+
+
+def quat_enu_flu_to_ned_frd(q: ArrayLike) -> NDArray[np.float64]:
+    """Attitude: world(ENU)-from-body(FLU) -> world(NED)-from-body(FRD), (w, x, y, z)."""
+    r = ENU_FROM_NED @ _matrix(np.asarray(q, dtype=float)) @ FLU_FROM_FRD
+    return _quat(r)
+
+
+def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
+    """Heading: from east counter-clockwise -> from north clockwise (rad), wrapped to [-pi, pi)."""
+    return (0.5 * math.pi - yaw_enu_rad + math.pi) % (2 * math.pi) - math.pi
+
+
+def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
+    """Heading: from north clockwise -> from east counter-clockwise (rad)."""
+    return yaw_enu_to_ned(yaw_ned_rad)  # the map is an involution

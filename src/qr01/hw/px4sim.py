@@ -1,0 +1,371 @@
+"""``qr01 sim serve``: the simulation behind a PX4-like MAVLink interface, in real time.
+
+What it answers, as PX4 does for what QR01 uses:
+
+- HEARTBEAT at 1 Hz with MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, the armed flag and PX4's
+  custom mode (main mode in bits 16-23: OFFBOARD 6, AUTO 4 with LOITER 3 for the failsafe hold);
+- COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM and MAV_CMD_DO_SET_MODE, each with a COMMAND_ACK
+  (accepted or denied by the same :class:`~qr01.control.autopilot.Autopilot` the in-process
+  simulation uses: offboard needs a set-point stream, COM_OF_LOSS_T failsafe, no disarm in
+  the air);
+- SET_POSITION_TARGET_LOCAL_NED (NED converted to ENU in :mod:`qr01.hw.frames`);
+- LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 50 Hz, EXTENDED_SYS_STATE at 5 Hz.
+
+The simulated ToF frames and the servo travel over the loopback transport of
+:mod:`qr01.hw.devices`. When the client stops sending heartbeats for ``client_timeout_s``
+(or on SIGINT/SIGTERM) the server judges every plane from the physics, writes
+``OUT/summary.json`` in the format of ``qr01 simulate``, and exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+from qr01.config import VehicleConfig
+from qr01.control.autopilot import Autopilot, Mode
+from qr01.control.flight import PositionSetpoint
+from qr01.control.leg_controller import max_landing_slope_deg
+from qr01.hw.devices import DEVICES_PORT, MAX_DATAGRAM
+from qr01.hw.frames import enu_to_ned, ned_to_enu, quat_enu_flu_to_ned_frd, yaw_ned_to_enu
+from qr01.hw.mavlink_link import (
+    PX4_MAIN_MODE_AUTO,
+    PX4_MAIN_MODE_OFFBOARD,
+    PX4_SUB_MODE_AUTO_LAND,
+    PX4_SUB_MODE_AUTO_LOITER,
+    px4_custom_mode,
+)
+from qr01.log.store import write_json
+from qr01.sim.judge import PhysicsJudge
+from qr01.sim.simulator import Simulator, airframe_of
+from qr01.sim.world import Scenario, ScenarioError, parse_planes, thesis_world
+
+DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14540"  # PX4 SITL's offboard API port
+TELEMETRY_HZ = 50.0
+SYS_STATE_HZ = 5.0
+JUDGE_HZ = 50.0
+PX4_SYSID, PX4_COMPID = 1, 1
+
+
+def _mode_of(autopilot: Autopilot) -> int:
+    if autopilot.mode == Mode.OFFBOARD:
+        return px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
+    if autopilot.mode == Mode.LAND:
+        return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND)
+    return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
+
+
+class Px4SimServer:
+    """One simulated vehicle answering MAVLink as PX4 would.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+    scenario : Scenario
+    url : str
+        pymavlink connection string the server uses (default: send to 127.0.0.1:14540).
+    devices_port : int
+        UDP port of the loopback transport (ToF frames out, servo commands in).
+    speed : float
+        Simulated seconds per wall second (1 = real time, as PX4 SITL in lockstep-off mode).
+    client_timeout_s : float
+        No client heartbeat for this long, after the first one, ends the session.
+    """
+
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        scenario: Scenario,
+        url: str = DEFAULT_MAVLINK_URL,
+        devices_port: int = DEVICES_PORT,
+        speed: float = 1.0,
+        client_timeout_s: float = 3.0,
+        gear: str | None = None,
+    ):
+        if not (0.1 <= speed <= 20.0):
+            raise ValueError(f"speed must be in [0.1, 20], got {speed}")
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        self.m = mavutil.mavlink
+        self.cfg, self.scenario, self.speed = cfg, scenario, speed
+        self.sim = Simulator(cfg, scenario, gear)  # type: ignore[arg-type]
+        self.autopilot = Autopilot(cfg, airframe_of(self.sim))
+        self.judge = PhysicsJudge(scenario, min_rest_s=0.5 * cfg.mission.rest_s)
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=PX4_SYSID, source_component=PX4_COMPID
+        )
+        self.dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.dev.bind(("127.0.0.1", devices_port))
+        self.dev.setblocking(False)
+        self.dev_client: tuple[str, int] | None = None
+        self.client_timeout_s = client_timeout_s
+        self.client_seen_wall: float | None = None
+        self.telemetry: dict[str, Any] = {}
+        self._stop = False
+        self._t0_wall = time.monotonic()
+
+    # ------------------------------------------------------------------ MAVLink in
+    def _ack(self, command: int, ok: bool) -> None:
+        result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
+        self.conn.mav.command_ack_send(command, result)
+
+    def _handle(self, msg: Any) -> None:
+        kind, t = msg.get_type(), self.sim.time_s
+        if kind == "HEARTBEAT":
+            self.client_seen_wall = time.monotonic()
+        elif kind == "COMMAND_LONG":
+            if msg.command == self.m.MAV_CMD_COMPONENT_ARM_DISARM:
+                ok = self.autopilot.arm() if msg.param1 > 0.5 else self.autopilot.disarm()
+                self._ack(msg.command, ok)
+            elif msg.command == self.m.MAV_CMD_DO_SET_MODE:
+                main = int(msg.param2)
+                if main == PX4_MAIN_MODE_OFFBOARD:
+                    self._ack(msg.command, self.autopilot.set_offboard(t))
+                elif main == PX4_MAIN_MODE_AUTO and int(msg.param3) == PX4_SUB_MODE_AUTO_LAND:
+                    self.autopilot.land()
+                    self._ack(msg.command, True)
+                else:
+                    self._ack(msg.command, False)
+            else:
+                self.conn.mav.command_ack_send(msg.command, self.m.MAV_RESULT_UNSUPPORTED)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self.autopilot.send_setpoint(self._setpoint(msg), t)
+
+    @staticmethod
+    def _setpoint(msg: Any) -> PositionSetpoint:
+        mask = msg.type_mask
+        pos = [math.nan if mask & bit else v for bit, v in ((1, msg.x), (2, msg.y), (4, msg.z))]
+        vel = [0.0 if mask & bit else v for bit, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz))]
+        yaw = 0.0 if mask & 1024 else yaw_ned_to_enu(msg.yaw)
+        return PositionSetpoint(ned_to_enu(pos), yaw, ned_to_enu(vel))
+
+    def _poll_mavlink(self) -> None:
+        while True:
+            msg = self.conn.recv_match(blocking=False)
+            if msg is None:
+                return
+            self._handle(msg)
+
+    # ------------------------------------------------------------------ devices
+    def _poll_devices(self) -> None:
+        while True:
+            try:
+                data, addr = self.dev.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, OSError):
+                return
+            self.dev_client = addr
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                continue
+            if isinstance(msg, dict):
+                if isinstance(msg.get("servo_rad"), int | float):
+                    self.sim.set_servo_target(float(msg["servo_rad"]))
+                self.telemetry.update({k: v for k, v in msg.items() if k != "servo_rad"})
+
+    def _send_frame(self) -> None:
+        if self.dev_client is None:
+            return
+        f = self.sim.read_tof()
+        payload = {
+            "tof": {
+                "distance_mm": f.distance_mm.tolist(),
+                "target_status": f.target_status.tolist(),
+                "timestamp_s": f.timestamp_s,
+            }
+        }
+        try:
+            self.dev.sendto(json.dumps(payload).encode(), self.dev_client)
+        except OSError:
+            pass
+
+    # ------------------------------------------------------------------ MAVLink out
+    def _send_heartbeat(self) -> None:
+        base = self.m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.autopilot.armed:
+            base |= self.m.MAV_MODE_FLAG_SAFETY_ARMED
+        state = self.m.MAV_STATE_ACTIVE if self.autopilot.armed else self.m.MAV_STATE_STANDBY
+        self.conn.mav.heartbeat_send(
+            self.m.MAV_TYPE_QUADROTOR,
+            self.m.MAV_AUTOPILOT_PX4,
+            base,
+            _mode_of(self.autopilot),
+            state,
+        )
+
+    def _send_state(self) -> None:
+        o = self.sim.odometry()
+        ms = int(self.sim.time_s * 1000)
+        p, v = enu_to_ned(o.position_m), enu_to_ned(o.velocity_mps)
+        self.conn.mav.local_position_ned_send(ms, *(float(x) for x in p), *(float(x) for x in v))
+        q = quat_enu_flu_to_ned_frd(o.quat_wxyz)
+        w = o.angular_velocity_radps
+        self.conn.mav.attitude_quaternion_send(
+            ms, *(float(x) for x in q), float(w[0]), -float(w[1]), -float(w[2])
+        )
+
+    def _send_sys_state(self) -> None:
+        landed = (
+            self.m.MAV_LANDED_STATE_ON_GROUND
+            if self.autopilot.landed
+            else self.m.MAV_LANDED_STATE_IN_AIR
+        )
+        self.conn.mav.extended_sys_state_send(self.m.MAV_VTOL_STATE_UNDEFINED, landed)
+
+    # ------------------------------------------------------------------ loop
+    def _every(self, hz: float, dt: float) -> int:
+        return max(1, round(1.0 / hz / dt))
+
+    def run(self, max_time_s: float = 3600.0) -> dict[str, Any]:
+        """Serve until the client leaves (or a signal, or ``max_time_s``); return the summary."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: setattr(self, "_stop", True))
+        ctrl_dt = 1.0 / self.cfg.autopilot.control_hz
+        nstep = max(1, round(ctrl_dt / self.sim.timestep_s))
+        ctrl_dt = nstep * self.sim.timestep_s
+        rates = {
+            "hb": 1.0,
+            "state": TELEMETRY_HZ,
+            "sys": SYS_STATE_HZ,
+            "tof": self.cfg.tof.rate_hz,
+            "judge": JUDGE_HZ,
+        }
+        every = {name: self._every(hz, ctrl_dt) for name, hz in rates.items()}
+        k = 0
+        while not self._stop and self.sim.time_s < max_time_s:
+            self._poll_mavlink()
+            self._poll_devices()
+            if k % every["hb"] == 0:
+                self._send_heartbeat()
+            if k % every["state"] == 0:
+                self._send_state()
+            if k % every["sys"] == 0:
+                self._send_sys_state()
+            if k % every["tof"] == 0:
+                self._send_frame()
+            if k % every["judge"] == 0:
+                self.judge.observe(self.sim, self.autopilot.armed)
+            p, v, q, w = self.sim.state_lists()
+            self.sim.set_rotor_thrusts(self.autopilot.update(self.sim.time_s, p, v, q, w))
+            self.sim.step(nstep)
+            k += 1
+            self._pace()
+            if self._client_gone():
+                break
+        return self.summary()
+
+    def _pace(self) -> None:
+        """Hold simulated time to ``speed`` x wall time (sleep when ahead)."""
+        ahead = self.sim.time_s / self.speed - (time.monotonic() - self._t0_wall)
+        if ahead > 0.002:
+            time.sleep(ahead)
+
+    def _client_gone(self) -> bool:
+        seen = self.client_seen_wall
+        return seen is not None and time.monotonic() - seen > self.client_timeout_s
+
+    def summary(self) -> dict[str, Any]:
+        """Physics-judged landings in the format of ``qr01 simulate``'s summary."""
+        landings = []
+        limit = max_landing_slope_deg(self.cfg)
+        for i, plane in enumerate(self.scenario.planes):
+            v = self.judge.verdict(i)
+            refused = not v.came_to_rest and plane.slope_deg > limit
+            landings.append(
+                {
+                    "slope_deg": plane.slope_deg,
+                    "aspect_deg": plane.aspect_deg % 360.0,
+                    "est_slope_deg": self.telemetry.get(f"est_slope_deg_{i}"),
+                    "est_aspect_deg": self.telemetry.get(f"est_aspect_deg_{i}"),
+                    "attempted": not refused,
+                    "landed": v.landed,
+                    "failure": v.failure,
+                    "pads_in_contact": list(v.pads_in_contact),
+                    "tilt_at_rest_deg": v.tilt_at_rest_deg,
+                    "touchdown_speed_mps": v.touchdown_speed_mps,
+                    "slide_m": v.slide_m,
+                    "descent_time_s": None,
+                    "correctly_refused": True if refused else None,
+                }
+            )
+        wall = time.monotonic() - self._t0_wall
+        success = all(o["landed"] or o["correctly_refused"] for o in landings)
+        return {
+            "landings": landings,
+            "success": success,
+            "gear": self.sim.gear,
+            "seed": self.scenario.seed,
+            "sim_time_s": self.sim.time_s,
+            "wall_time_s": wall,
+            "real_time_factor": self.sim.time_s / wall if wall > 0 else None,
+            "interrupted": self._stop,
+        }
+
+    def close(self) -> None:
+        self.conn.close()
+        self.dev.close()
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``qr01 sim serve``."""
+    parser.add_argument("action", choices=("serve",), help="serve: a simulated PX4 over MAVLink")
+    parser.add_argument(
+        "--mavlink",
+        default=DEFAULT_MAVLINK_URL,
+        help=f"pymavlink URL the server uses (default {DEFAULT_MAVLINK_URL})",
+    )
+    parser.add_argument(
+        "--devices-port",
+        type=int,
+        default=DEVICES_PORT,
+        help=f"loopback UDP port for ToF frames and servo (default {DEVICES_PORT})",
+    )
+    parser.add_argument("--planes", default=None, help='"SLOPE:ASPECT,..." (default: thesis world)')
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gear", choices=("linkage", "kinematic"), default=None)
+    parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second")
+    parser.add_argument("--out", type=Path, default=Path("runs/serve"), help="summary folder")
+    parser.add_argument("--max-time-s", type=float, default=3600.0)
+
+
+def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
+    """``qr01 sim serve``: exit 0 when the session ended and every landing succeeded."""
+    from qr01.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, console, dump_json
+
+    try:
+        scenario = (
+            thesis_world(args.seed)
+            if args.planes is None
+            else Scenario(planes=parse_planes(args.planes), seed=args.seed)
+        )
+        server = Px4SimServer(
+            cfg, scenario, args.mavlink, args.devices_port, args.speed, gear=args.gear
+        )
+    except (ScenarioError, ValueError, OSError) as err:
+        console.print(f"[red]error:[/red] {err}")
+        return EXIT_BAD_INPUT
+    console.print(
+        f"simulated PX4 on {args.mavlink}, devices on udp 127.0.0.1:"
+        f"{args.devices_port}; waiting for a client"
+    )
+    try:
+        summary = server.run(args.max_time_s)
+    finally:
+        server.close()
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_json(summary, args.out / "summary.json")
+    if args.json:
+        dump_json(summary)
+    console.print(f"session over: summary in {args.out / 'summary.json'}")
+    return EXIT_OK if summary["success"] else EXIT_FAILED

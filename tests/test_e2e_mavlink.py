@@ -1,0 +1,137 @@
+"""End to end over MAVLink: `qr01 sim serve` and `qr01 fly` as two processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+PLANES = "15:200"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _qr01(*args: str) -> list[str]:
+    return [sys.executable, "-m", "qr01.cli", *args]
+
+
+def _serve(out, mav_port, dev_port):
+    return subprocess.Popen(
+        _qr01(
+            "sim",
+            "serve",
+            "--planes",
+            PLANES,
+            "--gear",
+            "kinematic",
+            "--speed",
+            "2",
+            "--mavlink",
+            f"udpout:127.0.0.1:{mav_port}",
+            "--devices-port",
+            str(dev_port),
+            "--out",
+            str(out),
+            "--max-time-s",
+            "200",
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _fly(mav_port, dev_port):
+    return subprocess.Popen(
+        _qr01(
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{mav_port}",
+            "--devices",
+            "sim",
+            "--devices-port",
+            str(dev_port),
+            "--planes",
+            PLANES,
+            "--json",
+        ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_serve_and_fly_land_on_a_slope(tmp_path):
+    mav, dev = _free_port(), _free_port()
+    server = _serve(tmp_path, mav, dev)
+    try:
+        time.sleep(1.0)
+        fly = _fly(mav, dev)
+        out, err = fly.communicate(timeout=120)
+        assert fly.returncode == 0, err
+        report = json.loads(out)
+        assert report["attempts"][0]["outcome"] == "landed" and report["aborted"] is None
+        server.wait(timeout=30)  # the server notices the client left and writes its summary
+    finally:
+        server.kill()
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    o = summary["landings"][0]
+    # the same outcome fields as qr01 simulate, judged from the physics in the server
+    for key in (
+        "slope_deg",
+        "aspect_deg",
+        "est_slope_deg",
+        "landed",
+        "failure",
+        "pads_in_contact",
+        "tilt_at_rest_deg",
+        "touchdown_speed_mps",
+        "slide_m",
+    ):
+        assert key in o
+    assert o["landed"] and o["pads_in_contact"] == [True, True] and o["tilt_at_rest_deg"] < 5
+    assert abs(o["est_slope_deg"] - 15.0) < 2.0
+    assert summary["success"] is True
+
+
+def test_fly_aborts_when_the_link_is_lost(tmp_path):
+    mav, dev = _free_port(), _free_port()
+    server = _serve(tmp_path, mav, dev)
+    time.sleep(1.0)
+    fly = _fly(mav, dev)
+    try:
+        time.sleep(4.0)  # airborne by now
+        server.kill()
+        start = time.monotonic()
+        out, err = fly.communicate(timeout=20)  # must not hang
+        assert time.monotonic() - start < 10.0
+    finally:
+        fly.kill()
+        server.kill()
+    assert fly.returncode == 1
+    assert "link lost" in err or "link lost" in out
+
+
+def test_fly_without_hardware_is_a_clear_error(tmp_path):
+    res = subprocess.run(
+        _qr01("fly", "--devices", "pi", "--planes", PLANES),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    assert "VL53L5CX" in res.stderr or "vl53l5cx" in res.stderr
+
+
+@pytest.mark.parametrize("bad", [["--planes", "x"], ["--speed", "100"]])
+def test_serve_rejects_bad_input(bad):
+    res = subprocess.run(_qr01("sim", "serve", *bad), capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "error" in res.stderr
