@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.design.linkage import LinkageGeometry, forward
-from qr01.design.mass import body_mass_properties
+from qr01.design.mass import body_mass_properties, composite
 from qr01.sim.world import Plane, Scenario
 
 GearMode = Literal["linkage", "kinematic"]
@@ -49,55 +49,46 @@ def _quat_from_matrix(r: NDArray) -> NDArray:
     return q
 
 
-def _rod_inertial(mass: float, start: NDArray, end: NDArray, radius: float) -> str:
-    """<inertial> of a thin rod between two points of the body frame (explicit inertia)."""
-    start, end = np.asarray(start, float), np.asarray(end, float)
-    centre, axis = 0.5 * (start + end), end - start
+def _inertial_xml(com: NDArray, mass: float, inertia: NDArray) -> str:
+    """An explicit <inertial> from a CoM (m), mass (kg) and inertia about the CoM (kg m^2)."""
+    full = [
+        inertia[0, 0],
+        inertia[1, 1],
+        inertia[2, 2],
+        inertia[0, 1],
+        inertia[0, 2],
+        inertia[1, 2],
+    ]
+    return f'<inertial pos="{_v(com)}" mass="{mass:.9g}" fullinertia="{_v(full)}"/>'
+
+
+def _rod_inertia(mass: float, axis: NDArray, radius: float) -> NDArray:
+    """Solid rod about its centre (kg m^2); ``axis`` is the rod from end to end (m)."""
     length = float(np.linalg.norm(axis))
     along = 0.5 * mass * radius**2
     across = mass * (3 * radius**2 + length**2) / 12.0
     u = axis / length
-    inertia = across * np.eye(3) + (along - across) * np.outer(u, u)
-    full = [
-        inertia[0, 0],
-        inertia[1, 1],
-        inertia[2, 2],
-        inertia[0, 1],
-        inertia[0, 2],
-        inertia[1, 2],
-    ]
-    return f'<inertial pos="{_v(centre)}" mass="{mass:.9g}" fullinertia="{_v(full)}"/>'
+    return across * np.eye(3) + (along - across) * np.outer(u, u)
+
+
+def _rod_inertial(mass: float, start: NDArray, end: NDArray, radius: float) -> str:
+    """<inertial> of a thin rod between two points of the body frame."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    return _inertial_xml(0.5 * (start + end), mass, _rod_inertia(mass, end - start, radius))
 
 
 def _leg_inertial(cfg: VehicleConfig) -> str:
-    """A leg as a strut (40 % of its mass) and its pad (60 %), combined exactly."""
+    """A leg as a strut (40 % of its mass) and its pad (60 %), composed by Huygens-Steiner."""
     g, m = cfg.gear, cfg.gear.leg_mass_kg
-    m_rod, m_pad = 0.4 * m, 0.6 * m
-    c_rod, c_pad = np.array([0, 0, -0.5 * g.leg_m]), np.array([0, 0, -g.leg_m])
-    i_rod = np.diag([m_rod * g.leg_m**2 / 12.0] * 2 + [0.5 * m_rod * g.leg_radius_m**2])
-    r, L = g.pad_radius_m, g.pad_length_m
-    i_pad = np.diag([0.5 * m_pad * r**2] + [m_pad * (3 * r**2 + L**2) / 12.0] * 2)
-    com = (m_rod * c_rod + m_pad * c_pad) / m
-    inertia = np.zeros((3, 3))
-    for mi, ci, ii in ((m_rod, c_rod, i_rod), (m_pad, c_pad, i_pad)):
-        d = ci - com
-        inertia += ii + mi * (d @ d * np.eye(3) - np.outer(d, d))
-    full = [
-        inertia[0, 0],
-        inertia[1, 1],
-        inertia[2, 2],
-        inertia[0, 1],
-        inertia[0, 2],
-        inertia[1, 2],
-    ]
-    return f'<inertial pos="{_v(com)}" mass="{m:.9g}" fullinertia="{_v(full)}"/>'
+    strut = _rod_inertia(0.4 * m, np.array([0.0, 0.0, g.leg_m]), g.leg_radius_m)
+    pad = _rod_inertia(0.6 * m, np.array([g.pad_length_m, 0.0, 0.0]), g.pad_radius_m)
+    leg = composite([0.4 * m, 0.6 * m], [[0, 0, -0.5 * g.leg_m], [0, 0, -g.leg_m]], [strut, pad])
+    return _inertial_xml(leg.com_m, leg.mass_kg, leg.inertia_com_kgm2)
 
 
 def _base_inertial(cfg: VehicleConfig) -> str:
     mp = body_mass_properties(cfg)
-    i = mp.inertia_com_kgm2
-    full = [i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]
-    return f'<inertial pos="{_v(mp.com_m)}" mass="{mp.mass_kg:.9g}" fullinertia="{_v(full)}"/>'
+    return _inertial_xml(mp.com_m, mp.mass_kg, mp.inertia_com_kgm2)
 
 
 def _rotor_xml(cfg: VehicleConfig) -> str:
