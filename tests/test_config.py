@@ -56,6 +56,19 @@ def test_file_errors(tmp_path):
         load_config(bad)
 
 
+def test_partial_user_file_layers_over_default(tmp_path):
+    p = tmp_path / "partial.toml"
+    p.write_text("[tof]\nfov_deg = 90.0\n\n[gear]\nleg_m = 0.12\n")
+    c = load_config(p)
+    assert (c.tof.fov_deg, c.gear.leg_m) == (90.0, 0.12)
+    assert c.gear.pivot_spacing_m == load_config().gear.pivot_spacing_m
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[tof]\nfov_deg = 190.0\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(bad)
+    assert "tof.fov_deg" in str(err.value) and "Field required" not in str(err.value)
+
+
 def test_user_file_round_trip(tmp_path):
     text = default_config_path().read_text().replace("leg_m = 0.107", "leg_m = 0.120")
     p = tmp_path / "my.toml"

@@ -1,4 +1,4 @@
-"""The ``qr01`` command line: one sub-command per job.
+"""QR01: design, simulate and fly an actuated landing gear for landing on slopes.
 
 Every sub-command takes ``--config FILE`` (default: the packaged QAV250) and ``--json``
 where it reports numbers. Exit status: 0 on success, 1 when the job ran but its outcome is a
@@ -62,18 +62,18 @@ def _design_table(summary: dict[str, Any]) -> Table:
     t.add_column("value", justify="right")
     geo = lk["geometry"]
     for k in ("leg_m", "pivot_spacing_m", "crank_m", "coupler_m", "lever_m", "pivot_height_m"):
-        t.add_row(k.removesuffix("_m") + " [mm]", f"{geo[k] * 1e3:.2f}")
-    t.add_row("case 2 max slope [deg]", f"{env['case2_max_slope_deg']:.2f}")
+        t.add_row(k.removesuffix("_m") + " (mm)", f"{geo[k] * 1e3:.2f}")
+    t.add_row("case 2 max slope (deg)", f"{env['case2_max_slope_deg']:.2f}")
     t.add_row("binding limit", env["binding_limit"])
     lo, hi = lk["theta_at_servo_limits_deg"]
-    t.add_row("theta at servo limits [deg]", f"{lo:.2f} / {hi:.2f}")
-    t.add_row("theta linear-fit max error [deg]", f"{lk['theta_linear_fit_max_error_deg']:.2f}")
+    t.add_row("theta at servo limits (deg)", f"{lo:.2f} / {hi:.2f}")
+    t.add_row("theta linear-fit max error (deg)", f"{lk['theta_linear_fit_max_error_deg']:.2f}")
     servo = lk["servo_deg_for_design_slope"]
     t.add_row(
-        f"servo for {lk['design_slope_deg']:.0f} deg slope [deg]",
+        f"servo for {lk['design_slope_deg']:.0f} deg slope (deg)",
         "unreachable" if servo is None else f"{servo:.2f}",
     )
-    t.add_row("Table 1 mass [g] (thesis 483)", f"{mp['table1_total_mass_g']:.2f}")
+    t.add_row("Table 1 mass (g; thesis 483)", f"{mp['table1_total_mass_g']:.2f}")
     return t
 
 

@@ -76,29 +76,49 @@ def from_dict(data: dict[str, Any], source: str = "<dict>") -> VehicleConfig:
         raise ConfigError(_format(err, source)) from None
 
 
+def _layer(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``top`` over ``base``: tables merge key by key, everything else (lists too) replaces."""
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            out[key] = _layer(base[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_toml(p: Path) -> dict[str, Any]:
+    try:
+        text = p.read_text()
+    except OSError as err:
+        raise ConfigError(f"cannot read configuration {p}: {err.strerror}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p} is not valid TOML: {err}") from None
+
+
 def load_config(path: str | Path | None = None) -> VehicleConfig:
     """Load a vehicle configuration from TOML (default: the packaged QAV250).
+
+    A user file is layered over the packaged default: it only needs the fields it changes
+    (``[gear]`` / ``leg_m = 0.12`` is a whole valid file). Unknown keys are still errors.
 
     Parameters
     ----------
     path : str or Path, optional
-        A TOML file with the sections of :class:`VehicleConfig`. ``None`` loads the default.
+        A TOML file with (some of) the sections of :class:`VehicleConfig`. ``None`` loads the
+        default.
 
     Raises
     ------
     ConfigError
         If the file is missing, is not valid TOML, or any field is invalid.
     """
-    p = Path(path) if path is not None else default_config_path()
-    try:
-        text = p.read_text()
-    except OSError as err:
-        raise ConfigError(f"cannot read configuration {p}: {err.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p} is not valid TOML: {err}") from None
-    return from_dict(data, str(p))
+    data = _read_toml(default_config_path())
+    if path is None:
+        return from_dict(data, str(default_config_path()))
+    return from_dict(_layer(data, _read_toml(Path(path))), str(path))
 
 
 def override(cfg: VehicleConfig, **sections: dict[str, Any]) -> VehicleConfig:

@@ -118,7 +118,7 @@ def run_stand(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``qr01 stand``."""
-    parser.add_argument("--slope-deg", type=float, required=True, help="plane slope [deg]")
+    parser.add_argument("--slope-deg", type=float, required=True, help="plane slope (deg)")
     parser.add_argument(
         "--aspect-deg",
         type=float,
@@ -153,10 +153,10 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         t.add_column("value", justify="right")
         t.add_row("gear", res.gear)
         clamp_note = " (clamped)" if res.servo_clamped else ""
-        t.add_row("servo [deg]", f"{res.servo_deg:.2f}{clamp_note}")
+        t.add_row("servo (deg)", f"{res.servo_deg:.2f}{clamp_note}")
         t.add_row("pads in contact", f"{res.pads_in_contact[0]} / {res.pads_in_contact[1]}")
-        t.add_row("tilt [deg]", f"{res.tilt_deg:.2f}")
-        t.add_row("slide [mm]", f"{res.slide_m * 1e3:.1f}")
+        t.add_row("tilt (deg)", f"{res.tilt_deg:.2f}")
+        t.add_row("slide (mm)", f"{res.slide_m * 1e3:.1f}")
         t.add_row("tipped", str(res.tipped))
         from rich.console import Console
 
