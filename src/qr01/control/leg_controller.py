@@ -45,7 +45,10 @@ from qr01.perception.plane import PlaneEstimate
 from qr01.perception.zones import ZoneGeometry
 from qr01.ports import LegOutput, Odometry
 
-LEVEL_SLOPE_DEG = 1.0  # below this the aspect is noise: keep the heading
+# Below LEVEL_ENTER_DEG the downhill direction is noise (slope noise is ~0.8 deg at 1 m): the
+# heading is held until the slope reads above LEVEL_LEAVE_DEG.
+LEVEL_ENTER_DEG = 2.5
+LEVEL_LEAVE_DEG = 3.5
 THAW_MARGIN_M = 0.15
 THAW_FRAMES = 3
 
@@ -120,7 +123,9 @@ class LegController:
         self._last_time: float | None = None
         self._held: tuple[float, float] | None = None
         self._frozen = False
+        self._frozen_target = 0.0
         self._above = 0
+        self.level = False
 
     def _servo_for(self, normal_body: NDArray) -> float:
         theta = math.atan2(normal_body[1], normal_body[2])
@@ -175,32 +180,50 @@ class LegController:
             return self._output(
                 t, "too_high", f"plane {est.distance_m:.2f} m away", est, slope, aspect
             )
+        if self._frozen:  # the gear is set: only the pad distance follows the (noisy) plane
+            self._filter(self._frozen_target, t)
+            self._last_time = t
+            dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
+            self._update_freeze(dist)
+            return self._output(t, "ok", None, est, *self._held, dist)
         if slope > self.max_slope_deg:
             self._last_time = t
             why = f"slope {slope:.1f} deg beyond the gear's {self.max_slope_deg:.1f} deg"
             return self._output(t, "out_of_envelope", why, est, slope, aspect)
-        if self._frozen:  # keep what the gear was set for; only the pad distance follows
-            slope, aspect = self._held
-        else:
-            if slope >= LEVEL_SLOPE_DEG:
-                self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
-            elif self.yaw_target_rad is None:
-                self.yaw_target_rad = odom.yaw_rad
-            self._filter(self._servo_for(est.normal), t)
-            self._held = (slope, aspect)
+        # nearly level, the downhill direction is noise: hold the heading (with hysteresis)
+        self.level = slope < (LEVEL_LEAVE_DEG if self.level else LEVEL_ENTER_DEG)
+        if not self.level:
+            self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
+        elif self.yaw_target_rad is None:
+            self.yaw_target_rad = odom.yaw_rad
+        self._filter(self._servo_for(est.normal), t)
+        self._held = (slope, aspect)
         self._last_time = t
         dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
-        self._update_freeze(dist)
+        if self._update_freeze(dist):
+            self._frozen_target = self._servo_for(self._level_normal(n_world, odom.yaw_rad))
         return self._output(t, "ok", None, est, slope, aspect, dist)
 
-    def _update_freeze(self, pad_distance_m: float) -> None:
+    @staticmethod
+    def _level_normal(n_world: NDArray, yaw_rad: float) -> NDArray:
+        """The plane normal in a level, yaw-only body frame: on the ground the body rests on
+        its pads, so the legs must match the slope across them relative to gravity, not to
+        the roll the body hovers at (in wind, that roll would be built into the legs)."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        return np.array(
+            [c * n_world[0] + s * n_world[1], -s * n_world[0] + c * n_world[1], n_world[2]]
+        )
+
+    def _update_freeze(self, pad_distance_m: float) -> bool:
         """Freeze below ``freeze_below_m`` of pad distance; thaw only after three frames well
-        above it (a take-off), so that one bad fit near the ground cannot undo the freeze."""
+        above it (a take-off), so that one bad fit near the ground cannot undo the freeze.
+        Returns True on the frame that freezes."""
         limit = self.cfg.leg_control.freeze_below_m
         if not self._frozen:
             self._frozen = pad_distance_m < limit
             self._above = 0
-            return
+            return self._frozen
         self._above = self._above + 1 if pad_distance_m > limit + THAW_MARGIN_M else 0
         if self._above >= THAW_FRAMES:
             self._frozen = False
+        return False

@@ -24,7 +24,7 @@ import numpy as np
 
 from qr01.config import VehicleConfig
 from qr01.control.flight import PositionSetpoint
-from qr01.control.leg_controller import wrap_pi
+from qr01.control.leg_controller import LEVEL_ENTER_DEG, wrap_pi
 from qr01.ports import LegOutput, Odometry
 
 STREAM_BEFORE_OFFBOARD_S = 0.5
@@ -205,7 +205,9 @@ class Mission:
     def _checks_near_plane(self, t: float, odom: Odometry, leg: LegOutput | None) -> bool:
         """Aborts shared by align and descent; True if the target was given up."""
         m = self.m
-        if self.s.out_of_envelope_since is not None and t - self.s.out_of_envelope_since > 1.0:
+        refusable = self.s.phase in (Phase.ALIGN, Phase.DESCEND)  # never once on the plane
+        oob = self.s.out_of_envelope_since
+        if refusable and oob is not None and t - oob > 1.0:
             self._finish_target(t, "refused", leg.reason if leg else "out of envelope")
             return True
         since = (
@@ -285,7 +287,12 @@ class Mission:
             return
         if leg is None or leg.status != "ok" or leg.yaw_target_rad is None:
             return
-        yaw_err = abs(wrap_pi(leg.yaw_target_rad - odom.yaw_rad))
+        # on a nearly level plane any heading does (the leg controller holds it)
+        yaw_err = (
+            0.0
+            if leg.slope_deg is not None and leg.slope_deg < LEVEL_ENTER_DEG
+            else abs(wrap_pi(leg.yaw_target_rad - odom.yaw_rad))
+        )
         settled = (
             self.s.servo_steady_since is not None
             and t - self.s.servo_steady_since > self._servo_travel_s / 2 + SERVO_SETTLE_EXTRA_S
