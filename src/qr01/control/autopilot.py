@@ -139,9 +139,14 @@ class Autopilot:
         wants_down = sp.velocity_mps[2] < -0.5 * c.land_z_vel_max_mps or (
             not math.isnan(sp.position_m[2]) and sp.position_m[2] < -1e3
         )
+        if not wants_down or vel[2] > c.land_z_vel_max_mps:  # climbing: no contact
+            return False
+        if self._contact_s >= GROUND_CONTACT_S:
+            # latched: sliding or rocking on a slope must not restore full thrust, which
+            # would unload the pads and let the wind push the vehicle along the plane
+            return True
         return (
-            wants_down
-            and abs(vel[2]) < 0.5 * c.land_z_vel_max_mps
+            abs(vel[2]) < 0.5 * c.land_z_vel_max_mps
             and math.hypot(vel[0], vel[1]) < c.land_xy_vel_max_mps
         )
 
@@ -183,5 +188,9 @@ class Autopilot:
         if ramp > 0.0:
             self.controller.freeze_integrators()
         thrust = self.controller.update(sp, pos, vel, quat, rate, self.dt)
+        if ramp >= 1.0:
+            # spooled down on the ground: idle the rotors, or the attitude loop's torque
+            # would keep ~40 % of hover thrust and tip the vehicle on its pads
+            thrust = [0.0, 0.0, 0.0, 0.0]
         self._collective = sum(thrust)
         return thrust

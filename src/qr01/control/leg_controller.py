@@ -51,6 +51,8 @@ LEVEL_ENTER_DEG = 2.5
 LEVEL_LEAVE_DEG = 3.5
 THAW_MARGIN_M = 0.15
 THAW_FRAMES = 3
+ON_PLANE_M = 0.03  # pad distance that counts as touching
+ON_PLANE_FRAMES = 30  # 2 s at 15 Hz: after the rotors have spooled down (0.35 + 1 s)
 
 
 def wrap_pi(angle: float) -> float:
@@ -124,6 +126,8 @@ class LegController:
         self._held: tuple[float, float] | None = None
         self._frozen = False
         self._frozen_target = 0.0
+        self._rest_target = 0.0
+        self._on_plane = 0
         self._above = 0
         self.level = False
 
@@ -184,6 +188,10 @@ class LegController:
             self._filter(self._frozen_target, t)
             self._last_time = t
             dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
+            self._on_plane = self._on_plane + 1 if dist < ON_PLANE_M else 0
+            if self._on_plane >= ON_PLANE_FRAMES:
+                # the weight is on the pads: now level the body relative to gravity
+                self._frozen_target = self._rest_target
             self._update_freeze(dist)
             return self._output(t, "ok", None, est, *self._held, dist)
         if slope > self.max_slope_deg:
@@ -201,7 +209,11 @@ class LegController:
         self._last_time = t
         dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
         if self._update_freeze(dist):
-            self._frozen_target = self._servo_for(self._level_normal(n_world, odom.yaw_rad))
+            # touch down with the pads parallel to the plane at the current roll, so both
+            # touch together; once resting, switch to the gravity-referenced setting
+            self._frozen_target = self.servo_cmd_rad
+            self._rest_target = self._servo_for(self._level_normal(n_world, odom.yaw_rad))
+            self._on_plane = 0
         return self._output(t, "ok", None, est, slope, aspect, dist)
 
     @staticmethod
