@@ -71,7 +71,9 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
     if getattr(args, "trial", None):
         from qr01.campaign.scenarios import trial_scenario
 
-        return trial_scenario(args.trial, args.slope_deg, args.wind_mps)
+        return trial_scenario(
+            args.trial, args.slope_deg, args.wind_mps, tof_noise=not args.no_tof_noise
+        )
     base = (
         thesis_world(args.seed)
         if args.planes is None

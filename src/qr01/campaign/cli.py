@@ -1,0 +1,266 @@
+"""``qr01 campaign``: many randomized landings, their success rate and failure reasons.
+
+    qr01 campaign --trials N [--slope-deg A:B] [--wind-mps W] [--noise on|off]
+                  [--gear linkage|kinematic] [--seed S] [--workers K | --ray ADDRESS]
+                  --out DIR [--json]
+
+Run the same command again to resume an interrupted campaign.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from qr01.campaign.scenarios import (
+    CampaignError,
+    CampaignParams,
+    check_wind,
+    config_digest,
+    parse_slope_range,
+)
+from qr01.config import VehicleConfig
+
+if TYPE_CHECKING:
+    from qr01.campaign.store import CampaignStore
+
+EXIT_INTERRUPTED = 130
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``qr01 campaign``."""
+    parser.add_argument("--trials", type=int, required=True, metavar="N", help="number of trials")
+    parser.add_argument(
+        "--slope-deg",
+        default="0:25",
+        metavar="A:B",
+        help="uniform plane slope range [deg] (default 0:25)",
+    )
+    parser.add_argument(
+        "--wind-mps",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="max wind [m/s]: speed uniform in [0, W], random direction, gusts of 1/4 of it",
+    )
+    parser.add_argument(
+        "--noise",
+        choices=("on", "off"),
+        default="on",
+        help="ToF noise, dropouts and status model (default on)",
+    )
+    parser.add_argument(
+        "--gear",
+        choices=("linkage", "kinematic"),
+        default=None,
+        help="gear fidelity (default: the config's sim.gear)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="campaign seed: trial i flies random_scenario(S, i)",
+    )
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="K",
+        help="local worker processes (default: every core)",
+    )
+    where.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray: auto (running cluster), local (start one here), "
+        "HOST:PORT or ray://HOST:PORT",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="campaign folder; the same command resumes it",
+    )
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+def params_from_args(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignParams:
+    """The campaign parameters the flags describe.
+
+    Raises
+    ------
+    CampaignError
+        Naming the flag that is out of range.
+    """
+    return CampaignParams(
+        trials=args.trials,
+        seed=args.seed,
+        slope_deg=parse_slope_range(args.slope_deg),
+        wind_mps=check_wind(args.wind_mps),
+        noise=args.noise == "on",
+        gear=args.gear or cfg.sim.gear,
+        config_sha256=config_digest(cfg),
+    )
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM ends the campaign like Ctrl-C: workers stopped, written rows kept."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _progress(console):
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("[green]{task.fields[ok]} ok[/green] [red]{task.fields[failed]} failed[/red]"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=True,
+    )
+
+
+def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore:
+    from qr01.campaign.runner import check_ray_address
+    from qr01.campaign.store import CampaignStore
+
+    params = params_from_args(args, cfg)
+    if args.workers is not None and args.workers < 1:
+        raise CampaignError(f"--workers must be >= 1, got {args.workers}")
+    if args.ray is not None:
+        check_ray_address(args.ray)
+    return CampaignStore(args.out, params)
+
+
+def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
+    """``qr01 campaign``: exit 0 if every trial succeeded, 1 if any failed, 2 on bad input,
+    130 if interrupted (the rows written so far are kept: rerun the command to resume)."""
+    from qr01.campaign.runner import check_ray_address, ray_connect
+    from qr01.cli import EXIT_BAD_INPUT, console
+
+    started_ray = False
+    try:
+        params_from_args(args, cfg)  # flag errors first, before connecting anywhere
+        if args.ray is not None:
+            # connect before the folder is created: a wrong address leaves nothing behind
+            started_ray = ray_connect(check_ray_address(args.ray))
+        store = _check_inputs(args, cfg)
+    except CampaignError as err:
+        console.print(f"[red]error:[/red] {err}")
+        _ray_shutdown(started_ray)
+        return EXIT_BAD_INPUT
+    try:
+        return _run(args, cfg, store)
+    finally:
+        _ray_shutdown(started_ray)
+
+
+def _ray_shutdown(started: bool) -> None:
+    if started:
+        import ray
+
+        ray.shutdown()
+
+
+def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> int:
+    from rich.console import Console
+
+    from qr01.campaign.plots import plot_campaign
+    from qr01.campaign.report import summarize
+    from qr01.campaign.runner import default_workers, run_campaign
+    from qr01.cli import EXIT_FAILED, EXIT_OK, console, dump_json
+    from qr01.log.store import write_json
+
+    before = store.table().column("success").to_pylist()
+    if before:
+        console.print(f"resuming {args.out}: {len(before)}/{store.params.trials} trials done")
+    with sigterm_as_interrupt(), _progress(console) as bar:
+        task = bar.add_task(
+            "campaign",
+            total=store.params.trials,
+            completed=len(before),
+            ok=sum(before),
+            failed=len(before) - sum(before),
+        )
+
+        def on_row(row: dict[str, Any]) -> None:
+            key = "ok" if row["success"] else "failed"
+            bar.update(task, advance=1, **{key: bar.tasks[task].fields[key] + 1})
+
+        info = run_campaign(
+            cfg,
+            store,
+            workers=args.workers or default_workers(),
+            ray_address=args.ray,
+            on_row=on_row,
+        )
+    table = store.table()
+    summary = summarize(table, store.params, args.config) | {
+        "interrupted": info.interrupted,
+        "out": str(args.out),
+    }
+    files = [store.write_results(), write_json(summary, args.out / "summary.json")]
+    if not args.no_plots:
+        files += plot_campaign(summary, table, args.out)
+    if args.json:
+        dump_json(summary)
+    else:
+        _print_report(Console(), summary, info.executor)
+        console.print(f"campaign folder: {args.out}/ ({len(files)} files + trials/)")
+    if info.interrupted:
+        console.print(
+            f"[yellow]interrupted[/yellow] after {summary['trials']}/{store.params.trials} "
+            "trials: run the same command to resume"
+        )
+        return EXIT_INTERRUPTED
+    return EXIT_OK if summary["succeeded"] == summary["trials"] else EXIT_FAILED
+
+
+def _print_report(out, summary: dict[str, Any], executor: str) -> None:
+    from qr01.campaign.report import failures_table, summary_table
+
+    out.print(summary_table(summary))
+    if summary["failures"]:
+        out.print(
+            "failure reasons: " + ", ".join(f"{k} ({v})" for k, v in summary["failures"].items())
+        )
+    ft = failures_table(summary)
+    if ft is not None:
+        out.print(ft)
+        for f in summary["failed_trials"]:
+            out.print(f"  trial {f['trial']}: {f['command']}", soft_wrap=True, highlight=False)
+    tpm, sessions = summary["trials_per_minute"], summary["sessions"]
+    if tpm is not None:
+        over = f"over {len(sessions)} runs" if len(sessions) > 1 else executor
+        out.print(f"throughput {tpm:.1f} trials/min ({over})")

@@ -1,0 +1,374 @@
+"""Run a campaign's trials in local processes or on a Ray cluster, one row per trial.
+
+Each trial is a pure function of (config, campaign parameters, index): the scenario comes from
+:func:`~qr01.campaign.scenarios.campaign_scenario` and the simulation is deterministic, so the
+results do not depend on the executor, the number of workers or the order of completion. Only
+the driver writes rows, so a task that Ray retries cannot be stored twice.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import multiprocessing as mp
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any
+
+from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
+from qr01.campaign.stats import failure_reason
+from qr01.campaign.store import CampaignStore
+from qr01.config import VehicleConfig
+from qr01.sim.mission_run import LandingOutcome, run_mission
+from qr01.sim.world import Scenario
+
+IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
+
+
+def default_workers() -> int:
+    """Cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+# ---------------------------------------------------------------------------- one trial
+
+
+def _opt(v: float | None) -> float | None:
+    """None for missing or NaN: Arrow nulls compare equal, NaNs do not."""
+    return None if v is None or math.isnan(v) else float(v)
+
+
+def _wrap180(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def scenario_columns(params: CampaignParams, index: int, sc: Scenario) -> dict[str, Any]:
+    """The scenario part of a row."""
+    p, w = sc.planes[0], sc.wind
+    vx, vy, _ = w.mean_mps
+    speed = math.hypot(vx, vy)
+    return {
+        "trial": index,
+        "campaign_seed": params.seed,
+        "scenario_seed": sc.seed,
+        "slope_deg": p.slope_deg,
+        "aspect_deg": p.aspect_deg % 360.0,
+        "plane_size_m": p.size_m[0],
+        "plane_height_m": p.centre_m[2],
+        "plane_x_m": p.centre_m[0],
+        "plane_y_m": p.centre_m[1],
+        "wind_mps": speed,
+        # Wind.steady blows toward from_deg + 180
+        "wind_from_deg": math.degrees(math.atan2(-vy, -vx)) % 360.0 if speed > 0 else 0.0,
+        "gust_sigma_mps": w.gust_sigma_mps,
+        "start_yaw_deg": sc.start_yaw_deg,
+        "tof_noise": sc.tof_noise,
+        "gear": params.gear,
+    }
+
+
+def outcome_columns(o: LandingOutcome) -> dict[str, Any]:
+    """The landing part of a row: ``qr01 simulate``'s landing summary plus derived errors."""
+    success = o.landed if o.attempted else bool(o.correctly_refused)
+    est_s, est_a = _opt(o.est_slope_deg), _opt(o.est_aspect_deg)
+    return {
+        "success": bool(success),
+        "attempted": o.attempted,
+        "landed": o.landed,
+        "correctly_refused": o.correctly_refused,
+        "failure": None if success else (o.failure or "unknown"),
+        "failure_reason": None if success else failure_reason(o.failure or "unknown"),
+        "est_slope_deg": est_s,
+        "est_aspect_deg": est_a,
+        "slope_error_deg": None if est_s is None else est_s - o.slope_deg,
+        "aspect_error_deg": None if est_a is None else _wrap180(est_a - o.aspect_deg),
+        "pad_left_contact": bool(o.pads_in_contact[0]),
+        "pad_right_contact": bool(o.pads_in_contact[1]),
+        "tilt_at_rest_deg": _opt(o.tilt_at_rest_deg),
+        "touchdown_speed_mps": _opt(o.touchdown_speed_mps),
+        "slide_m": _opt(o.slide_m),
+        "descent_time_s": _opt(o.descent_time_s),
+    }
+
+
+def _error_columns(err: BaseException) -> dict[str, Any]:
+    """A trial whose simulation raised: a failed trial, with the exception as its reason."""
+    text = f"exception: {type(err).__name__}: {err}"
+    return {
+        "success": False,
+        "attempted": True,
+        "landed": False,
+        "failure": text,
+        "failure_reason": f"exception: {type(err).__name__}",
+        "pad_left_contact": False,
+        "pad_right_contact": False,
+    }
+
+
+class TrialInterruptedError(RuntimeError):
+    """The simulation saw a KeyboardInterrupt: its partial result must not be stored."""
+
+
+def run_trial(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[str, Any]:
+    """Fly trial ``index`` and return its row (without the session columns).
+
+    An exception inside the simulation is recorded as a failed trial (it is deterministic
+    given the scenario, so it is an outcome, and one bad trial must not end a long campaign).
+    """
+    t0 = time.perf_counter()
+    sc = campaign_scenario(params, index)
+    row = scenario_columns(params, index, sc)
+    try:
+        result = run_mission(cfg, sc, params.gear)
+    except Exception as err:
+        traceback.print_exc()
+        row |= _error_columns(err)
+        sim_time = None
+    else:
+        if result.interrupted:
+            raise TrialInterruptedError(f"trial {index} interrupted")
+        row |= outcome_columns(result.landings[0])
+        sim_time = result.sim_time_s
+    row |= {
+        "sim_time_s": sim_time,
+        "wall_s": time.perf_counter() - t0,
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+        "finished_unix": time.time(),
+    }
+    return row
+
+
+# ------------------------------------------------------------------------ local processes
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(cfg: VehicleConfig, params: CampaignParams) -> None:
+    # Ctrl-C reaches the whole process group: only the driver handles it, so that a worker
+    # never returns a half-flown (interrupted) run as a result
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _WORKER["cfg"], _WORKER["params"] = cfg, params
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _exit_with_parent(ppid: int, period_s: float = 0.5) -> None:
+    """End this worker once the driver is gone (``kill -9``): a pool worker would otherwise
+    wait forever for its next task."""
+    while os.getppid() == ppid:
+        time.sleep(period_s)
+    os._exit(1)
+
+
+def _run_in_worker(index: int) -> dict[str, Any]:
+    return run_trial(_WORKER["cfg"], _WORKER["params"], index)
+
+
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop now: queued trials are cancelled, running ones killed (they rerun on resume)."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    kill = getattr(pool, "kill_workers", None)  # Python >= 3.14
+    if kill is not None:
+        kill()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.kill()
+
+
+def local_rows(
+    cfg: VehicleConfig, params: CampaignParams, indices: Iterable[int], workers: int
+) -> Iterator[dict[str, Any]]:
+    """Rows of ``indices`` in completion order, from ``workers`` spawned processes."""
+    # spawn, not fork: the driver runs threads (rich's refresh, the pool's manager) and fork
+    # with threads can deadlock; spawn also behaves the same on macOS and Windows
+    pool = ProcessPoolExecutor(
+        workers,
+        mp_context=mp.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(cfg, params),
+    )
+    todo, pending = iter(indices), set[Future]()
+    ok = False
+    try:
+        while True:
+            while len(pending) < IN_FLIGHT_PER_WORKER * workers:
+                i = next(todo, None)
+                if i is None:
+                    break
+                pending.add(pool.submit(_run_in_worker, i))
+            if not pending:
+                break
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                yield f.result()
+        ok = True
+    finally:
+        if ok:
+            pool.shutdown(wait=True)
+        else:
+            _kill_pool(pool)
+
+
+# ----------------------------------------------------------------------------------- Ray
+
+RAY_LOCAL = "local"
+
+
+def check_ray_address(address: str) -> str:
+    """``auto``, ``local``, ``HOST:PORT`` or ``ray://HOST:PORT``.
+
+    Raises
+    ------
+    CampaignError
+        Naming ``--ray`` for anything else.
+    """
+    a = address.strip()
+    if a in ("auto", RAY_LOCAL):
+        return a
+    rest = a.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
+        raise CampaignError(
+            f"--ray {address!r}: expected auto, local, HOST:PORT or ray://HOST:PORT"
+        )
+    return a
+
+
+def ray_connect(address: str, num_cpus: int | None = None) -> bool:
+    """Connect to (or, for ``local``, start) a Ray cluster; True if this call started Ray.
+
+    Raises
+    ------
+    CampaignError
+        Naming ``--ray`` if ray is not installed or the cluster cannot be reached.
+    """
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise CampaignError(
+            "--ray needs the ray package: pip install 'qr01[ray]' (ray>=2.9)"
+        ) from None
+    if ray.is_initialized():
+        return False
+    kwargs: dict[str, Any] = {
+        "include_dashboard": False,
+        "log_to_driver": False,
+        "logging_level": logging.WARNING,
+    }
+    try:
+        if address == RAY_LOCAL:
+            ray.init(num_cpus=num_cpus, **kwargs)
+        else:
+            ray.init(address=address, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as err:
+        raise CampaignError(f"--ray {address}: cannot connect to a Ray cluster: {err}") from None
+    return True
+
+
+def ray_rows(
+    cfg: VehicleConfig, params: CampaignParams, indices: Iterable[int]
+) -> Iterator[dict[str, Any]]:
+    """Rows of ``indices`` in completion order, as Ray tasks on the connected cluster."""
+    import ray
+
+    task = ray.remote(num_cpus=1)(run_trial)
+    cfg_ref, params_ref = ray.put(cfg), ray.put(params)
+    width = IN_FLIGHT_PER_WORKER * max(1, int(ray.cluster_resources().get("CPU", 1)))
+    todo, pending = iter(indices), []
+    try:
+        while True:
+            while len(pending) < width:
+                i = next(todo, None)
+                if i is None:
+                    break
+                pending.append(task.remote(cfg_ref, params_ref, i))
+            if not pending:
+                break
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+    finally:
+        for ref in pending:  # empty unless interrupted
+            ray.cancel(ref, force=True)
+
+
+# ------------------------------------------------------------------------------ campaign
+
+
+@dataclass
+class SessionInfo:
+    """How this invocation ran: what ``trials_per_minute`` of a fresh run is measured on."""
+
+    executor: str
+    workers: int
+    trials_run: int
+    wall_s: float
+    interrupted: bool
+
+
+def run_campaign(
+    cfg: VehicleConfig,
+    store: CampaignStore,
+    *,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    ray_num_cpus: int | None = None,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
+) -> SessionInfo:
+    """Run every trial of ``store`` not finished yet, appending each row as it finishes.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+    store : CampaignStore
+    workers : int, optional
+        Local processes (default: every core). Ignored with ``ray_address``.
+    ray_address : str, optional
+        Run on Ray instead: ``auto``, ``local`` (start one here) or an address.
+    ray_num_cpus : int, optional
+        CPUs of a ``local`` Ray cluster (default: every core).
+    on_row : callable, optional
+        Called with each row after it is written (progress).
+
+    A KeyboardInterrupt (Ctrl-C, or SIGTERM turned into one by the CLI) stops the workers at
+    once; the rows written so far stay, the running trials rerun on resume.
+    """
+    params, todo = store.params, store.todo()
+    session = {"session": uuid.uuid4().hex[:12], "session_start_unix": time.time()}
+    started_ray = False
+    if ray_address is not None:
+        started_ray = ray_connect(check_ray_address(ray_address), ray_num_cpus)
+        import ray
+
+        n = int(ray.cluster_resources().get("CPU", 1))
+        executor, rows = f"ray:{ray_address}", ray_rows(cfg, params, todo)
+    else:
+        n = max(1, min(workers or default_workers(), len(todo) or 1))
+        executor, rows = f"local:{n}", local_rows(cfg, params, todo, n)
+    t0, count, interrupted = time.perf_counter(), 0, False
+    try:
+        for row in rows:
+            row |= session | {"executor": executor}
+            store.append(row)
+            count += 1
+            if on_row is not None:
+                on_row(row)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        rows.close()
+        if started_ray:
+            import ray
+
+            ray.shutdown()
+    return SessionInfo(executor, n, count, time.perf_counter() - t0, interrupted)

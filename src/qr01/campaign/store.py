@@ -1,0 +1,213 @@
+"""The campaign folder: parameters, one Parquet file per finished trial, the merged table.
+
+Layout of ``DIR``::
+
+    campaign.json              the CampaignParams; a resume with other values is refused
+    trials/trial-000042.parquet  one row per finished trial, written atomically
+    results.parquet            every row, sorted by trial (rewritten at the end of each run)
+
+A trial file appears under its final name only once complete (write to a temporary name, then
+``os.replace``), so a campaign killed at any instant (Ctrl-C, SIGTERM, ``kill -9``) leaves
+whole rows only. The finished trials are the names present; a resume runs the rest, so no
+trial is lost or written twice. A file that does not read back (a power cut before the data
+reached the disk) is dropped with a warning and its trial runs again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import warnings
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from qr01.campaign.scenarios import CampaignError, CampaignParams
+
+PARAMS_FILE = "campaign.json"
+TRIALS_DIR = "trials"
+RESULTS_FILE = "results.parquet"
+_TRIAL_RE = re.compile(r"^trial-(\d+)\.parquet$")
+
+_f, _i, _b, _s = pa.float64(), pa.int64(), pa.bool_(), pa.string()
+# (name, type, unit or meaning); a fixed schema so that a row of Nones keeps its types
+COLUMNS: list[tuple[str, pa.DataType, str]] = [
+    ("trial", _i, "trial index i"),
+    ("campaign_seed", _i, "campaign seed S"),
+    ("scenario_seed", _i, "seed of the run's random processes (noise, gusts)"),
+    ("slope_deg", _f, "true plane slope, deg"),
+    ("aspect_deg", _f, "true downhill direction, deg from +x toward +y"),
+    ("plane_size_m", _f, "side of the square plane, m"),
+    ("plane_height_m", _f, "height of the plane's centre, m"),
+    ("plane_x_m", _f, "plane centre x, m"),
+    ("plane_y_m", _f, "plane centre y, m"),
+    ("wind_mps", _f, "steady wind speed, m/s"),
+    ("wind_from_deg", _f, "direction the wind blows from, deg"),
+    ("gust_sigma_mps", _f, "gust standard deviation per component, m/s"),
+    ("start_yaw_deg", _f, "initial heading, deg"),
+    ("tof_noise", _b, "ToF noise model on"),
+    ("gear", _s, "gear fidelity"),
+    ("success", _b, "landed if attempted, correctly refused if refused"),
+    ("attempted", _b, "landing attempted (not refused)"),
+    ("landed", _b, "judged landed from the physics"),
+    ("correctly_refused", _b, "refusal was right (None if attempted)"),
+    ("failure", _s, "qr01 simulate's failure text"),
+    ("failure_reason", _s, "failure kind without numbers (counted in the summary)"),
+    ("est_slope_deg", _f, "estimated slope, deg"),
+    ("est_aspect_deg", _f, "estimated aspect, deg"),
+    ("slope_error_deg", _f, "estimated - true slope, deg"),
+    ("aspect_error_deg", _f, "estimated - true aspect wrapped to [-180, 180), deg"),
+    ("pad_left_contact", _b, "left pad on the target plane at rest"),
+    ("pad_right_contact", _b, "right pad on the target plane at rest"),
+    ("tilt_at_rest_deg", _f, "body tilt at rest, deg"),
+    ("touchdown_speed_mps", _f, "speed at first pad contact, m/s"),
+    ("slide_m", _f, "pad slide during the rest, m"),
+    ("descent_time_s", _f, "descent start to touchdown, s"),
+    ("sim_time_s", _f, "simulated time of the run, s"),
+    ("wall_s", _f, "wall time of the trial in its worker, s"),
+    ("worker", _s, "host:pid that ran it"),
+    ("executor", _s, "local:K or ray:ADDRESS"),
+    ("session", _s, "id of the invocation that ran it"),
+    ("session_start_unix", _f, "start of that invocation, Unix s"),
+    ("finished_unix", _f, "when the trial finished, Unix s"),
+]
+SCHEMA = pa.schema([pa.field(n, t) for n, t, _ in COLUMNS])
+# columns that depend on how and when a trial ran, not on its scenario
+VOLATILE = ("wall_s", "worker", "executor", "session", "session_start_unix", "finished_unix")
+
+
+def deterministic(table: pa.Table) -> pa.Table:
+    """The table without :data:`VOLATILE` columns: equal for equal campaigns."""
+    return table.drop_columns([c for c in VOLATILE if c in table.column_names])
+
+
+def _atomic_write_table(table: pa.Table, path: Path) -> Path:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+class CampaignStore:
+    """Read and append the rows of one campaign folder.
+
+    Parameters
+    ----------
+    out : Path
+        The campaign folder (created if missing).
+    params : CampaignParams
+        Written to ``campaign.json`` on first use, compared on resume.
+
+    Raises
+    ------
+    CampaignError
+        If ``out`` holds a campaign with other parameters, or is a non-empty folder that is not
+        a campaign (naming ``--out``).
+    """
+
+    def __init__(self, out: Path, params: CampaignParams):
+        self.out, self.params = Path(out), params
+        self.trials_dir = self.out / TRIALS_DIR
+        self._check_or_init()
+        self._done = self._scan()
+
+    # ------------------------------------------------------------------ setup
+    def _check_or_init(self) -> None:
+        pfile = self.out / PARAMS_FILE
+        if pfile.exists():
+            try:
+                stored = CampaignParams.from_json(json.loads(pfile.read_text()))
+            except (ValueError, TypeError, KeyError) as err:
+                raise CampaignError(f"--out {self.out}: unreadable {PARAMS_FILE}: {err}") from None
+            if stored != self.params:
+                raise CampaignError(self._mismatch(stored))
+        else:
+            if self.out.exists() and any(self.out.iterdir()):
+                raise CampaignError(
+                    f"--out {self.out}: folder is not empty and holds no {PARAMS_FILE}; "
+                    "give a new or empty folder"
+                )
+            self.out.mkdir(parents=True, exist_ok=True)
+            tmp = pfile.with_name(pfile.name + ".tmp")
+            tmp.write_text(json.dumps(self.params.to_json(), indent=2) + "\n")
+            os.replace(tmp, pfile)
+        self.trials_dir.mkdir(exist_ok=True)
+
+    def _mismatch(self, stored: CampaignParams) -> str:
+        flags = {
+            "trials": "--trials",
+            "seed": "--seed",
+            "slope_deg": "--slope-deg",
+            "wind_mps": "--wind-mps",
+            "noise": "--noise",
+            "gear": "--gear",
+            "config_sha256": "--config",
+        }
+        new, old = self.params.to_json(), stored.to_json()
+        diffs = [
+            f"{flags[k]} {old[k]} (now {new[k]})"
+            for k in flags
+            if old[k] != new[k] and k != "config_sha256"
+        ]
+        if old["config_sha256"] != new["config_sha256"]:
+            diffs.append(
+                f"another vehicle configuration (--config; sha256 {old['config_sha256'][:12]}, "
+                f"now {new['config_sha256'][:12]})"
+            )
+        return (
+            f"--out {self.out} holds a campaign with other parameters: it was started with "
+            + ", ".join(diffs)
+            + ". Resume with the same values, or give another --out."
+        )
+
+    def _scan(self) -> set[int]:
+        done = set()
+        for p in self.trials_dir.iterdir():
+            m = _TRIAL_RE.match(p.name)
+            if m is None:
+                if p.name.endswith(".tmp"):
+                    p.unlink(missing_ok=True)  # a write cut short by a kill
+                continue
+            try:
+                pq.read_metadata(p)
+            except (OSError, pa.ArrowException) as err:
+                warnings.warn(f"dropping unreadable {p} ({err}); trial reruns", stacklevel=2)
+                p.unlink()
+                continue
+            done.add(int(m.group(1)))
+        return done
+
+    # ------------------------------------------------------------------ rows
+    @property
+    def done(self) -> set[int]:
+        """Indices of the finished trials."""
+        return set(self._done)
+
+    def todo(self) -> list[int]:
+        """Indices still to run, ascending."""
+        return [i for i in range(self.params.trials) if i not in self._done]
+
+    def path_of(self, index: int) -> Path:
+        """The file of trial ``index``."""
+        return self.trials_dir / f"trial-{index:06d}.parquet"
+
+    def append(self, row: dict[str, Any]) -> Path:
+        """Write one finished trial (atomically); a trial is written at most once."""
+        i = int(row["trial"])
+        if i in self._done:
+            raise RuntimeError(f"trial {i} is already in {self.trials_dir}")
+        path = _atomic_write_table(pa.Table.from_pylist([row], schema=SCHEMA), self.path_of(i))
+        self._done.add(i)
+        return path
+
+    def table(self) -> pa.Table:
+        """Every finished row, sorted by trial."""
+        parts = [pq.read_table(self.path_of(i), schema=SCHEMA) for i in sorted(self._done)]
+        return pa.concat_tables(parts) if parts else SCHEMA.empty_table()
+
+    def write_results(self) -> Path:
+        """``results.parquet``: the merged table, for tools that want one file."""
+        return _atomic_write_table(self.table(), self.out / RESULTS_FILE)
