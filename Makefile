@@ -3,9 +3,9 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: run design test lint bench clean
+.PHONY: run video design test lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml scripts/system-deps.sh
 	bash scripts/system-deps.sh
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
@@ -14,6 +14,9 @@ $(STAMP): pyproject.toml
 
 run: $(STAMP)
 	$(VENV)/bin/qr01 simulate --out runs/latest
+
+video: $(STAMP)
+	$(VENV)/bin/qr01 simulate --video --out runs/latest
 
 design: $(STAMP)
 	$(VENV)/bin/qr01 design --out out/design

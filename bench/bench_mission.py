@@ -29,8 +29,16 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config()
     table = Table(title="default mission (3 planes), median of repeats")
-    for col in ("gear", "sim s", "wall s", "real-time factor", "physics %", "sensing %",
-                "control %", "landed"):
+    for col in (
+        "gear",
+        "sim s",
+        "wall s",
+        "real-time factor",
+        "physics %",
+        "sensing %",
+        "control %",
+        "landed",
+    ):
         table.add_column(col, justify="right")
     out = {}
     for gear in ("linkage", "kinematic"):
@@ -40,11 +48,23 @@ def main() -> None:
         pct = {k: 100 * v / total for k, v in best.time_split_s.items()}
         rtf = statistics.median(r.real_time_factor for r in runs)
         landed = sum(o.landed for o in best.landings)
-        table.add_row(gear, f"{best.sim_time_s:.1f}", f"{best.wall_time_s:.2f}", f"{rtf:.1f}",
-                      f"{pct['physics']:.0f}", f"{pct['sensing']:.0f}",
-                      f"{pct['control']:.0f}", f"{landed}/3")
-        out[gear] = {"real_time_factor": rtf, "sim_time_s": best.sim_time_s,
-                     "wall_time_s": best.wall_time_s, "time_split_pct": pct, "landed": landed}
+        table.add_row(
+            gear,
+            f"{best.sim_time_s:.1f}",
+            f"{best.wall_time_s:.2f}",
+            f"{rtf:.1f}",
+            f"{pct['physics']:.0f}",
+            f"{pct['sensing']:.0f}",
+            f"{pct['control']:.0f}",
+            f"{landed}/3",
+        )
+        out[gear] = {
+            "real_time_factor": rtf,
+            "sim_time_s": best.sim_time_s,
+            "wall_time_s": best.wall_time_s,
+            "time_split_pct": pct,
+            "landed": landed,
+        }
     Console().print(table)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))

@@ -1,8 +1,21 @@
 #!/usr/bin/env bash
 # Debian packages the tests need beyond Python: installed only where missing, only as root.
+#
+# Offscreen rendering (qr01 simulate --video, tests/test_render.py): MuJoCo draws through
+# OpenGL; without a GPU or a display the context is Mesa's software rasteriser (llvmpipe)
+# reached through EGL (libegl1 + libegl-mesa0 + libgl1-mesa-dri) or, as a fallback, OSMesa
+# (libosmesa6). The report test (tests/test_report.py) opens report.html in Debian's
+# chromium, headless.
 set -euo pipefail
+packages=(
+  libegl1 libegl-mesa0 libgl1-mesa-dri  # EGL + llvmpipe: MUJOCO_GL=egl (the default)
+  libosmesa6                            # OSMesa: MUJOCO_GL=osmesa
+  chromium                              # headless browser for the report test
+)
 need=()
-# (packages are added here by the features that need them)
+for p in "${packages[@]}"; do
+  dpkg -s "$p" >/dev/null 2>&1 || need+=("$p")
+done
 if [ ${#need[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}"

@@ -21,7 +21,12 @@ def test_design_json_contract(tmp_path, capsys):
     assert len(mp["inertia_origin_gmm2"]) == 3 and len(mp["inertia_com_gmm2"][0]) == 3
     assert env["binding_limit"] in {"interference", "tip_over", "collision"}
     assert set(lk["geometry"]) == {
-        "crank_m", "coupler_m", "lever_m", "leg_m", "pivot_spacing_m", "pivot_height_m",
+        "crank_m",
+        "coupler_m",
+        "lever_m",
+        "leg_m",
+        "pivot_spacing_m",
+        "pivot_height_m",
         "crank_at_zero",
     }
     l, b = lk["geometry"]["leg_m"], lk["geometry"]["pivot_spacing_m"]

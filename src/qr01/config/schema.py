@@ -233,7 +233,9 @@ class LegControlConfig(_Section):
         3.0, gt=0.0, le=10.0, description="Above this plane distance the yaw target is held."
     )
     freeze_below_m: float = Field(
-        0.25, ge=0.0, le=3.0,
+        0.25,
+        ge=0.0,
+        le=3.0,
         description="Below this pad distance the servo and yaw targets are held: "
         "the footprint is tiny, the legs are in view and the noise floor dominates.",
     )

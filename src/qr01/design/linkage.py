@@ -196,9 +196,9 @@ def forward(geom: LinkageGeometry, servo_rad: ArrayLike) -> GearPose:
     )
 
 
-def forward_scalar(geom: LinkageGeometry, servo_rad: float) -> tuple[float, float, float,
-                                                                    tuple[float, float],
-                                                                    tuple[float, float]]:
+def forward_scalar(
+    geom: LinkageGeometry, servo_rad: float
+) -> tuple[float, float, float, tuple[float, float], tuple[float, float]]:
     """:func:`forward` for one angle on plain floats (the control loop's hot path).
 
     Returns

@@ -1,0 +1,234 @@
+"""``qr01 view``: MuJoCo's interactive viewer following a live mission run.
+
+The run is the same as ``qr01 simulate`` (same scenario flags, same observer API); the viewer
+watches it through :class:`ViewerFollower`, paced to wall-clock time (``--speed``). The viewer
+shows a private copy of the model and state, so dragging bodies in the window does not change
+the run. Needs a display (X11 or Wayland); on a headless machine use ``qr01 simulate --video``
+or run under ``xvfb-run``. On macOS the viewer needs ``mjpython`` instead of ``python``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from qr01.config import VehicleConfig
+from qr01.perception.frame import ToFFrame
+from qr01.ports import LegOutput
+
+MAX_FRAME_GAP_S = 0.5  # when the viewer cannot keep up, still show a frame this often
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``qr01 view``."""
+    parser.add_argument(
+        "--planes",
+        default=None,
+        help='planes as "SLOPE:ASPECT,..." in deg (default: the thesis world)',
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of everything random")
+    parser.add_argument(
+        "--gear",
+        choices=("linkage", "kinematic"),
+        default=None,
+        help="gear fidelity (default: the config's sim.gear)",
+    )
+    parser.add_argument("--wind-mps", type=float, default=0.0, help="steady wind speed [m/s]")
+    parser.add_argument(
+        "--wind-from-deg", type=float, default=0.0, help="direction the wind blows from [deg]"
+    )
+    parser.add_argument("--gust-mps", type=float, default=0.0, help="gust std dev [m/s]")
+    parser.add_argument("--no-tof-noise", action="store_true", help="ideal ToF ranges")
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="simulated seconds per wall second (default 1: real time)",
+    )
+    parser.add_argument(
+        "--keep-open",
+        action="store_true",
+        help="keep the window open after the mission until it is closed",
+    )
+
+
+class ViewerError(RuntimeError):
+    """The viewer window could not be opened."""
+
+
+def display_available() -> bool:
+    """Whether a window system is reachable (``DISPLAY`` or ``WAYLAND_DISPLAY`` is set)."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+class ViewerFollower:
+    """Run observer that mirrors the simulation into MuJoCo's passive viewer.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+    speed : float
+        Simulated seconds per wall second; the run sleeps to keep this pace.
+    keep_open : bool
+        After the run, wait until the user closes the window.
+    launch : callable, optional
+        ``mujoco.viewer.launch_passive`` or a stand-in with its signature (tests).
+
+    Closing the window stops the run as Ctrl-C does (the result is marked interrupted). When
+    drawing is slower than the pace (software OpenGL), viewer frames are dropped, at most
+    ``MAX_FRAME_GAP_S`` apart, so that the run keeps its speed.
+    """
+
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        speed: float = 1.0,
+        keep_open: bool = False,
+        launch: Any = None,
+    ):
+        self.cfg, self.speed, self.keep_open = cfg, max(speed, 1e-3), keep_open
+        self._launch = launch
+        self._frame: ToFFrame | None = None
+        self._leg: LegOutput | None = None
+        self.handle: Any = None
+
+    def on_start(self, sim: Any, scenario: Any) -> None:
+        """Open the viewer on a copy of the model, camera tracking the vehicle."""
+        import mujoco
+
+        if self._launch is None:
+            import mujoco.viewer
+
+            self._launch = mujoco.viewer.launch_passive
+        self._sim, self._zones = sim, sim.tof.zones
+        self._n_planes = len(scenario.planes)
+        self.model = copy.copy(sim.model)
+        self.data = mujoco.MjData(self.model)
+        self.data.qpos[:] = sim.data.qpos
+        mujoco.mj_forward(self.model, self.data)
+        try:
+            self.handle = self._launch(
+                self.model, self.data, show_left_ui=False, show_right_ui=False
+            )
+        except Exception as err:  # GLFW or OpenGL failing to open a window
+            raise ViewerError(f"could not open MuJoCo's viewer: {err}") from err
+        with self.handle.lock():
+            cam = self.handle.cam
+            cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+            cam.trackbodyid = self.model.body("base").id
+            cam.distance, cam.elevation, cam.azimuth = 1.8, -25.0, 210.0
+            self.handle.opt.geomgroup[3] = 1
+        self._wall0, self._t0 = time.perf_counter(), sim.time_s
+        self._last_sync = self._wall0
+
+    def on_frame(self, t: float, frame: ToFFrame, leg: LegOutput) -> None:
+        """Keep the latest frame and controller output for the scene aids."""
+        self._frame, self._leg = frame, leg
+
+    def on_record(self, t: float, sim: Any, odom: Any, mission: Any, leg: Any) -> None:
+        """Copy the state into the viewer, draw the aids, keep pace; stop if it was closed."""
+        import mujoco
+
+        from qr01.log.render import LEGEND, decorate_tof, plane_disc, status_lines, zone_points
+
+        h = self.handle
+        if h is None:
+            return
+        if not h.is_running():
+            raise KeyboardInterrupt  # run_mission ends cleanly, marked interrupted
+        now = time.perf_counter()
+        lag = self._wall0 + (t - self._t0) / self.speed - now
+        if lag < 0 and now - self._last_sync < MAX_FRAME_GAP_S:
+            return  # behind the wall clock: drop this viewer frame, not simulated time
+        pos, rot = odom.position_m, odom.rotation
+        points = None
+        if self._frame is not None:
+            z = self._zones
+            points = zone_points(
+                self._frame,
+                self._leg,
+                z.point_dirs_body,
+                z.origin_body_m,
+                pos,
+                rot,
+                self.cfg.tof.valid_status,
+            )
+        text = status_lines(
+            t, str(mission.phase), mission.s.target_index, self._n_planes, self._leg, points
+        )
+        with h.lock():
+            self.data.qpos[:] = sim.data.qpos
+            self.data.time = t
+            mujoco.mj_forward(self.model, self.data)
+            h.user_scn.ngeom = 0
+            decorate_tof(points, plane_disc(self._leg, pos, rot))(h.user_scn)
+        if hasattr(h, "set_texts"):  # MuJoCo >= 3.3
+            h.set_texts(
+                [
+                    (None, mujoco.mjtGridPos.mjGRID_TOPLEFT, text, None),
+                    (None, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT, LEGEND, None),
+                ]
+            )
+        h.sync()
+        self._last_sync = time.perf_counter()
+        lag = self._wall0 + (t - self._t0) / self.speed - self._last_sync
+        if lag > 0:
+            time.sleep(lag)
+
+    def on_finish(self, result: Any) -> None:
+        """Optionally wait for the window to be closed, then close the viewer."""
+        h, self.handle = self.handle, None
+        if h is None:
+            return
+        try:
+            while self.keep_open and h.is_running():
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            pass
+        h.close()
+
+
+def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
+    """``qr01 view``: exit 0 if every landing went right, 1 if not, 2 without a display or on
+    bad input, 130 if the window was closed or the run interrupted."""
+    from rich.console import Console
+
+    from qr01.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, console, dump_json
+    from qr01.sim.mission_cli import results_table, scenario_from_args
+    from qr01.sim.mission_run import run_mission
+    from qr01.sim.world import ScenarioError
+
+    if not display_available():
+        console.print(
+            "[red]error:[/red] qr01 view needs a display, and neither DISPLAY nor "
+            "WAYLAND_DISPLAY is set. On a headless machine record a video instead "
+            "(qr01 simulate --video) or run the viewer under xvfb-run."
+        )
+        return EXIT_BAD_INPUT
+    if not np.isfinite(args.speed) or args.speed <= 0:
+        console.print(f"[red]error:[/red] --speed must be > 0, got {args.speed}")
+        return EXIT_BAD_INPUT
+    try:
+        scenario = scenario_from_args(args)
+    except ScenarioError as err:
+        console.print(f"[red]error:[/red] {err}")
+        return EXIT_BAD_INPUT
+    follower = ViewerFollower(cfg, args.speed, args.keep_open)
+    budget = 60.0 + 90.0 * len(scenario.planes)
+    try:
+        result = run_mission(cfg, scenario, args.gear, max_time_s=budget, observers=[follower])
+    except ViewerError as err:
+        console.print(f"[red]error:[/red] {err}")
+        return EXIT_BAD_INPUT
+    if args.json:
+        dump_json(result.summary())
+    else:
+        Console().print(results_table(result))
+    if result.interrupted:
+        return 130
+    return EXIT_OK if result.success else EXIT_FAILED
