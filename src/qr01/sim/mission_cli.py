@@ -14,8 +14,8 @@ from qr01.sim.mission_run import PHASES, RunResult, run_mission
 from qr01.sim.world import Scenario, ScenarioError, Wind, parse_planes, thesis_world
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``qr01 simulate``."""
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags that describe a scenario, shared by ``qr01 simulate`` and ``qr01 view``."""
     parser.add_argument(
         "--planes",
         default=None,
@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--gust-mps", type=float, default=0.0, help="gust std dev [m/s]")
     parser.add_argument("--no-tof-noise", action="store_true", help="ideal ToF ranges")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``qr01 simulate``."""
+    add_scenario_arguments(parser)
     parser.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/<timestamp>/)"
     )

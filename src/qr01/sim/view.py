@@ -26,24 +26,9 @@ MAX_FRAME_GAP_S = 0.5  # when the viewer cannot keep up, still show a frame this
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``qr01 view``."""
-    parser.add_argument(
-        "--planes",
-        default=None,
-        help='planes as "SLOPE:ASPECT,..." in deg (default: the thesis world)',
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of everything random")
-    parser.add_argument(
-        "--gear",
-        choices=("linkage", "kinematic"),
-        default=None,
-        help="gear fidelity (default: the config's sim.gear)",
-    )
-    parser.add_argument("--wind-mps", type=float, default=0.0, help="steady wind speed [m/s]")
-    parser.add_argument(
-        "--wind-from-deg", type=float, default=0.0, help="direction the wind blows from [deg]"
-    )
-    parser.add_argument("--gust-mps", type=float, default=0.0, help="gust std dev [m/s]")
-    parser.add_argument("--no-tof-noise", action="store_true", help="ideal ToF ranges")
+    from qr01.sim.mission_cli import add_scenario_arguments
+
+    add_scenario_arguments(parser)
     parser.add_argument(
         "--speed",
         type=float,
