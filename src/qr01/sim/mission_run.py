@@ -28,8 +28,8 @@ from qr01.sim.model import GearMode
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.world import Scenario
 
-MISSION_HZ = 50.0
-RECORD_EVERY = 2  # time series at 25 Hz: enough for the plots, half the logging cost
+MISSION_HZ = 25.0
+RECORD_EVERY = 1  # time series at the mission rate (25 Hz): enough for the plots
 PHASES = [p.value for p in Phase]
 
 
