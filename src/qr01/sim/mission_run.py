@@ -28,8 +28,7 @@ from qr01.sim.model import GearMode
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.world import Scenario
 
-MISSION_HZ = 25.0
-RECORD_EVERY = 1  # time series at the mission rate (25 Hz): enough for the plots
+MISSION_HZ = 25.0  # mission, judge and time series (PX4 wants set-points faster than 2 Hz)
 PHASES = [p.value for p in Phase]
 
 
@@ -243,12 +242,9 @@ def run_mission(
             odom = state["odom"] = sim.odometry()
             mission.update(t, odom, state["leg"], mission_every * ctrl_dt)
             judge.observe(sim, autopilot.armed)
-            if k % (RECORD_EVERY * mission_every) == 0:
-                _record(
-                    rec, sim, odom, mission, state["leg"], autopilot, scenario, state["n_valid"]
-                )
-                if observers:
-                    _notify(observers, "on_record", t, sim, odom, mission, state["leg"])
+            _record(rec, sim, odom, mission, state["leg"], autopilot, scenario, state["n_valid"])
+            if observers:
+                _notify(observers, "on_record", t, sim, odom, mission, state["leg"])
             if progress is not None:
                 progress(t, mission.phase.value, min(mission.s.target_index + 1, len(targets)))
         p, v, q, w = sim.state_lists()
