@@ -3,20 +3,14 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
 
 import pytest
+from conftest import free_udp_port
 
 PLANES = "15:200"
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _qr01(*args: str) -> list[str]:
@@ -70,7 +64,7 @@ def _fly(mav_port, dev_port):
 
 
 def test_serve_and_fly_land_on_a_slope(tmp_path):
-    mav, dev = _free_port(), _free_port()
+    mav, dev = free_udp_port(), free_udp_port()
     server = _serve(tmp_path, mav, dev)
     try:
         time.sleep(1.0)
@@ -103,7 +97,7 @@ def test_serve_and_fly_land_on_a_slope(tmp_path):
 
 
 def test_fly_aborts_when_the_link_is_lost(tmp_path):
-    mav, dev = _free_port(), _free_port()
+    mav, dev = free_udp_port(), free_udp_port()
     server = _serve(tmp_path, mav, dev)
     time.sleep(1.0)
     fly = _fly(mav, dev)

@@ -6,11 +6,11 @@ from __future__ import annotations
 import ctypes
 import math
 import os
-import socket
 import time
 
 import numpy as np
 import pytest
+from conftest import free_udp_port
 
 from qr01.control.flight import PositionSetpoint
 from qr01.hw.devices import HardwareError, PwmServo, VL53L5CXSource, pulse_width_s
@@ -120,19 +120,13 @@ def test_pwm_servo_on_gpiozero_mock_pins(cfg):
 # ------------------------------------------------------------------------- MAVLink link
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def bare_px4():
     """A minimal MAVLink peer that sends PX4 heartbeats and records what it receives."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    port = _free_port()
+    port = free_udp_port()
     px4 = mavutil.mavlink_connection(
         f"udpout:127.0.0.1:{port}", source_system=1, source_component=1
     )

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from qr01.control.flight import quat_to_matrix
 from qr01.perception.plane import PlaneEstimate
 
 
@@ -46,14 +47,8 @@ class Odometry:
     @property
     def rotation(self) -> NDArray[np.float64]:
         """World-from-body rotation matrix, shape (3, 3)."""
-        w, x, y, z = self.quat_wxyz / np.linalg.norm(self.quat_wxyz)
-        return np.array(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-            ]
-        )
+        q = self.quat_wxyz / np.linalg.norm(self.quat_wxyz)
+        return quat_to_matrix(tuple(q))
 
     @property
     def yaw_rad(self) -> float:

@@ -13,6 +13,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qr01.control.flight import quat_from_matrix, quat_to_matrix
+
 # v_enu = ENU_FROM_NED @ v_ned; the same matrix maps back (it is its own inverse)
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 # v_flu = FLU_FROM_FRD @ v_frd; also its own inverse
@@ -35,19 +37,10 @@ def frd_to_flu(v: ArrayLike) -> NDArray[np.float64]:
 
 
 def _matrix(q: NDArray) -> NDArray:
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return quat_to_matrix(tuple(q / np.linalg.norm(q)))
 
 
 def _quat(r: NDArray) -> NDArray:
-    from qr01.control.flight import quat_from_matrix
-
     return np.array(quat_from_matrix(r))
 
 
