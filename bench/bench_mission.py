@@ -18,8 +18,8 @@ from rich.console import Console
 from rich.table import Table
 
 from qr01.config import load_config
-from qr01.sim.mission_run import run_mission
-from qr01.sim.world import thesis_world
+from qr01.sim.run import run_mission
+from qr01.world import thesis_world
 
 
 def main() -> None:

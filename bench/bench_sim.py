@@ -27,7 +27,7 @@ from qr01.config import load_config
 from qr01.control.flight import FlightController, PositionSetpoint
 from qr01.sim.model import build, hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
-from qr01.sim.world import Plane, Scenario
+from qr01.world import Plane, Scenario
 
 PHYSICS_DT = 0.002
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 
 from qr01.control.autopilot import Autopilot, Mode
-from qr01.control.flight import PositionSetpoint
+from qr01.ports import PositionSetpoint
 from qr01.sim.model import hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
-from qr01.sim.world import Scenario
+from qr01.world import Scenario
 
 
 def _fly(cfg, seconds, ap, sim, setpoint=None, stream_until=None):

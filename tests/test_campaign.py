@@ -33,7 +33,7 @@ from qr01.campaign.scenarios import config_digest, parse_slope_range
 from qr01.campaign.stats import bin_edges, by_bin, failure_reason
 from qr01.campaign.store import COLUMNS, deterministic
 from qr01.cli import main
-from qr01.sim.mission_run import LandingOutcome
+from qr01.sim.run import LandingOutcome
 
 N_TRIALS = 8
 WIND = 2.0

@@ -43,10 +43,13 @@ def _serve(out, mav_port, dev_port):
     )
 
 
-def _fly(mav_port, dev_port):
+def _fly(mav_port, dev_port, out):
     return subprocess.Popen(
         _qr01(
             "fly",
+            "--out",
+            str(out),
+            "--no-plots",
             "--connect",
             f"udpin:127.0.0.1:{mav_port}",
             "--devices",
@@ -68,15 +71,22 @@ def test_serve_and_fly_land_on_a_slope(tmp_path):
     server = _serve(tmp_path, mav, dev)
     try:
         time.sleep(1.0)
-        fly = _fly(mav, dev)
+        fly = _fly(mav, dev, tmp_path / "fly")
         out, err = fly.communicate(timeout=120)
         assert fly.returncode == 0, err
         report = json.loads(out)
-        assert report["attempts"][0]["outcome"] == "landed" and report["aborted"] is None
+        assert report["landings"][0]["landed"] and report["aborted"] is None
         server.wait(timeout=30)  # the server notices the client left and writes its summary
     finally:
         server.kill()
     summary = json.loads((tmp_path / "summary.json").read_text())
+    # qr01 fly wrote the run folder qr01 simulate writes, with the same summary fields
+    flown = json.loads((tmp_path / "fly" / "summary.json").read_text())
+    assert flown == report and set(flown) == set(summary)
+    assert set(flown["landings"][0]) == set(summary["landings"][0])
+    assert flown["source"] == "fly" and summary["source"] == "sim serve"
+    for name in ("timeseries.parquet", "run.mcap", "report.html"):
+        assert (tmp_path / "fly" / name).stat().st_size > 0, name
     o = summary["landings"][0]
     # the same outcome fields as qr01 simulate, judged from the physics in the server
     for key in (
@@ -100,7 +110,7 @@ def test_fly_aborts_when_the_link_is_lost(tmp_path):
     mav, dev = free_udp_port(), free_udp_port()
     server = _serve(tmp_path, mav, dev)
     time.sleep(1.0)
-    fly = _fly(mav, dev)
+    fly = _fly(mav, dev, tmp_path / "fly")
     try:
         time.sleep(4.0)  # airborne by now
         server.kill()
@@ -112,6 +122,9 @@ def test_fly_aborts_when_the_link_is_lost(tmp_path):
         server.kill()
     assert fly.returncode == 1
     assert "link lost" in err or "link lost" in out
+    # the run is still written, marked aborted
+    flown = json.loads((tmp_path / "fly" / "summary.json").read_text())
+    assert flown["aborted"].startswith("link lost") and flown["success"] is False
 
 
 def test_fly_without_hardware_is_a_clear_error(tmp_path):

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from qr01.design import envelope as env
+from qr01.gear import envelope as env
 
 DEG = math.pi / 180.0
 lengths = st.floats(0.005, 0.5)

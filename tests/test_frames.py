@@ -8,7 +8,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from qr01.control.flight import body_z_to_attitude, quat_to_matrix
+from qr01.control.flight import body_z_to_attitude
+from qr01.geometry import quat_to_matrix
 from qr01.hw.frames import (
     enu_to_ned,
     frd_to_flu,

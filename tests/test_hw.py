@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from conftest import free_udp_port
 
-from qr01.control.flight import PositionSetpoint
 from qr01.hw.devices import HardwareError, PwmServo, VL53L5CXSource, pulse_width_s
+from qr01.ports import PositionSetpoint
 
 
 class _ResultsData(ctypes.Structure):

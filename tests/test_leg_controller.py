@@ -14,7 +14,7 @@ from qr01.control.leg_controller import (
     pad_distance,
     thesis_pad_distance,
 )
-from qr01.design.linkage import LinkageGeometry, inverse
+from qr01.gear.linkage import LinkageGeometry, inverse
 from qr01.perception.frame import ToFFrame
 from qr01.perception.zones import ZoneGeometry
 from qr01.ports import Odometry
@@ -111,7 +111,7 @@ def test_pad_distance_output(cfg0):
     for k in range(20):  # let the filter-free servo command and the shadows settle
         out = lc.update(_frame(cfg0, odom, 0.0, 0.0, t=k / 15), odom)
     geom = LinkageGeometry.from_gear(cfg0.gear)
-    from qr01.design.linkage import leg_segments_body
+    from qr01.gear.linkage import leg_segments_body
 
     pads = leg_segments_body(geom, cfg0.gear.servo_axis_body_m, out.servo_target_rad).pads
     expected = 1.2 + pads[:, 2].min() - cfg0.gear.pad_radius_m

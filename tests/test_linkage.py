@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from qr01.design.linkage import (
+from qr01.gear.linkage import (
     LinkageGeometry,
     check_closes,
     contact_angle,
@@ -82,7 +82,7 @@ def test_contact_angle_monotonic_and_near_linear(geom):
 
 
 def test_scalar_forward_matches_vector(geom):
-    from qr01.design.linkage import forward_scalar
+    from qr01.gear.linkage import forward_scalar
 
     pose = forward(geom, SERVO)
     for k, g in enumerate(SERVO):

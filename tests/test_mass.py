@@ -1,4 +1,4 @@
-"""Tests of qr01.design.mass (thesis Table 1, eq 30-36)."""
+"""Tests of qr01.gear.mass (thesis Table 1, eq 30-36)."""
 
 from __future__ import annotations
 
@@ -13,14 +13,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qr01.config import load_config, override
-from qr01.design import mass
+from qr01.gear import mass
 
 GMM2 = 1e-9
 
 
 def _raw_rows() -> list[dict[str, str]]:
     """Table 1 read independently of the module's loader."""
-    text = resources.files("qr01.design").joinpath("data/table1.csv").read_text("utf-8")
+    text = resources.files("qr01.gear").joinpath("data/table1.csv").read_text("utf-8")
     body = "\n".join(ln for ln in text.splitlines() if not ln.startswith("#"))
     return list(csv.DictReader(io.StringIO(body)))
 

@@ -13,8 +13,8 @@ from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
 from qr01.log.mcap_log import TOPICS, McapRecorder, msgdef
-from qr01.sim.mission_run import PHASES, run_mission
-from qr01.sim.world import Plane, Scenario
+from qr01.sim.run import PHASES, run_mission
+from qr01.world import Plane, Scenario
 
 
 class _Frames:

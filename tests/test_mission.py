@@ -9,8 +9,8 @@ import pytest
 
 from qr01.cli import main
 from qr01.log.store import read_series
-from qr01.sim.mission_run import run_mission
-from qr01.sim.world import Plane, Scenario, Wind, thesis_world
+from qr01.sim.run import run_mission
+from qr01.world import Plane, Scenario, Wind, thesis_world
 
 SUMMARY_KEYS = {
     "slope_deg",

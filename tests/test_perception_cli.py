@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from qr01.perception import cli as perceive_cli
+from qr01.cli import perceive as perceive_cli
 
 REQUIRED_KEYS = {
     "valid",

@@ -19,6 +19,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from qr01.cli import perceive as perceive_cli
 from qr01.config import override
 from qr01.perception import (
     ToFFrame,
@@ -28,7 +29,6 @@ from qr01.perception import (
     fit_plane_svd,
     plane_angles,
 )
-from qr01.perception import cli as perceive_cli
 
 
 def cli_rays(cfg):

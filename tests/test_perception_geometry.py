@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qr01.config import override
-from qr01.design.linkage import LinkageGeometry, leg_segments_body
+from qr01.gear.linkage import LinkageGeometry, leg_segments_body
 from qr01.perception import ZoneGeometry, shadow_mask
 from qr01.perception.shadows import ShadowModel, ray_hits_capsule, ray_hits_x_cylinder
 

@@ -12,10 +12,10 @@ import pytest
 from PIL import Image
 
 from qr01.cli import main
-from qr01.log import render
-from qr01.sim.mission_run import run_mission
+from qr01.sim import render
+from qr01.sim.run import run_mission
 from qr01.sim.simulator import Simulator
-from qr01.sim.world import Plane, Scenario
+from qr01.world import Plane, Scenario
 
 SCENARIO = Scenario(planes=(Plane(15.0, 60.0, (3.0, 0.0, 0.4)),), seed=0)
 FPS = 3.0
@@ -210,9 +210,9 @@ def test_rendering_is_not_imported_without_video():
     import sys
 
     code = (
-        "import sys; from qr01.sim import mission_cli, mission_run; "
+        "import sys; from qr01.cli import simulate; from qr01.sim import run; "
         "import qr01.log.mcap_log, qr01.log.report; "
-        "bad = [m for m in ('qr01.log.render', 'OpenGL', 'mujoco.egl', 'mujoco.osmesa') "
+        "bad = [m for m in ('qr01.sim.render', 'OpenGL', 'mujoco.egl', 'mujoco.osmesa') "
         "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}

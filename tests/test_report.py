@@ -17,11 +17,11 @@ import pytest
 from PIL import Image
 
 from qr01.log.mcap_log import McapRecorder
-from qr01.log.render import VideoRecorder
 from qr01.log.report import FIGURES, REPORT_NAME, render_html, write_report
-from qr01.sim.mission_cli import write_run
-from qr01.sim.mission_run import run_mission
-from qr01.sim.world import Plane, Scenario
+from qr01.log.run_folder import write_run
+from qr01.sim.render import VideoRecorder
+from qr01.sim.run import run_mission
+from qr01.world import Plane, Scenario
 
 BROWSERS = ("chromium", "chromium-browser", "google-chrome", "chrome")
 #: run in the page: wait for the load event, decode every image, load the video's metadata

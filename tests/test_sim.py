@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from qr01.config import override
-from qr01.control.flight import FlightController, PositionSetpoint
-from qr01.design.linkage import LinkageGeometry, forward
+from qr01.control.flight import FlightController
+from qr01.gear.linkage import LinkageGeometry, forward
+from qr01.ports import PositionSetpoint
 from qr01.sim.model import build, hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.stand import run_stand
-from qr01.sim.world import Plane, Scenario, Wind, thesis_world
+from qr01.world import Plane, Scenario, Wind, thesis_world
 
 GEARS = ("linkage", "kinematic")
 
@@ -188,7 +189,7 @@ def test_same_seed_same_trajectory(cfg):
 
 
 def test_random_scenario_depends_only_on_seed_and_index():
-    from qr01.sim.world import ScenarioError, random_scenario
+    from qr01.world import ScenarioError, random_scenario
 
     a = random_scenario(5, 17, slope_deg=(0, 25), wind_mps=3.0)
     assert a == random_scenario(5, 17, slope_deg=(0, 25), wind_mps=3.0)

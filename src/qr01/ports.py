@@ -1,21 +1,392 @@
-"""Typed messages between the landing controller and the world (simulated or real).
+"""Every message and protocol between the landing core and its adapters.
 
-The leg controller and the mission only ever see these types, so the same objects run in
-simulation and on the Raspberry Pi (ARCHITECTURE.md). Frames: world ENU, body FLU,
-quaternions (w, x, y, z). The MAVLink adapter converts from PX4's NED/FRD in one place.
-The ToF frame type is :class:`qr01.perception.frame.ToFFrame`.
+The leg controller, the mission and the landing node only ever see these types, so the same
+objects run in simulation, behind ``qr01 sim serve``, with PX4 in the loop and on the Raspberry
+Pi (docs/architecture.md). Frames: world ENU, body FLU, quaternions (w, x, y, z); PX4's
+NED / FRD are converted in :mod:`qr01.hw.frames` only. Angles in radians, lengths in metres,
+times in seconds: degrees appear only in properties named ``*_deg`` for reports.
+
+This module imports numpy and :mod:`qr01.geometry` and nothing else of QR01 (a test checks).
+
+Messages
+--------
+:class:`ToFFrame` (sensor -> perception), :class:`PlaneEstimate` (perception -> leg
+controller), :class:`Odometry` (vehicle -> node), :class:`LegOutput` (leg controller ->
+mission, servo, logs), :class:`PositionSetpoint` (mission -> vehicle).
+
+Protocols
+---------
+:class:`VehicleLink` (the simulated autopilot, ``qr01 sim serve``'s PX4 or real PX4 over
+MAVLink), :class:`ToFSource` and :class:`ServoSink` (the simulator, the VL53L5CX and PWM servo
+drivers, the loopback devices of ``qr01 sim serve``), :class:`RunObserver` (recorders).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from qr01.control.flight import quat_to_matrix
-from qr01.perception.plane import PlaneEstimate
+from qr01.geometry import quat_to_matrix, tilt_of, yaw_of
+
+__all__ = [
+    "NO_TARGET_STATUS",
+    "LegOutput",
+    "LegStatus",
+    "Odometry",
+    "PlaneEstimate",
+    "PositionSetpoint",
+    "RunInfo",
+    "RunObserver",
+    "ServoSink",
+    "ToFFrame",
+    "ToFSource",
+    "VehicleLink",
+]
+
+#: Status the ULD reports for a zone with no target; used to fill frames that are invalid.
+NO_TARGET_STATUS = 255
+
+_DEFAULT_ZONES = 64
+_NAN3 = np.full(3, np.nan)
+_NAN3.setflags(write=False)
+
+
+# ------------------------------------------------------------------------------ ToF frame
+
+@dataclass(frozen=True, eq=False)
+class ToFFrame:
+    """One multizone ranging frame in driver order.
+
+    Attributes
+    ----------
+    distance_mm : ndarray of float64, shape (n_zones,)
+        Reported distance per zone (mm), driver order (row-major, see module docstring).
+        Float so that a missing value can be NaN; the driver itself gives integers.
+    target_status : ndarray of uint8, shape (n_zones,)
+        ULD target status per zone (5 = valid, 9 = valid with large pulse, 255 = no target).
+    timestamp_s : float
+        Time of the frame (s), any clock the caller uses consistently.
+    reason : str or None
+        None for a well-formed frame; otherwise why the input could not be used. A frame with a
+        reason has NaN distances and status 255 everywhere.
+    """
+
+    distance_mm: NDArray[np.float64]
+    target_status: NDArray[np.uint8]
+    timestamp_s: float = 0.0
+    reason: str | None = None
+
+    @property
+    def n_zones(self) -> int:
+        """Number of zones (64 in 8x8 mode)."""
+        return int(self.distance_mm.shape[0])
+
+    @property
+    def ok(self) -> bool:
+        """True if the frame is well-formed (its zones may still all be invalid)."""
+        return self.reason is None
+
+    @classmethod
+    def invalid(
+        cls, reason: str, timestamp_s: float = 0.0, n_zones: int = _DEFAULT_ZONES
+    ) -> ToFFrame:
+        """A frame that carries only a reason: every zone NaN with status 255."""
+        return cls(
+            distance_mm=_readonly(np.full(n_zones, np.nan)),
+            target_status=_readonly(np.full(n_zones, NO_TARGET_STATUS, dtype=np.uint8)),
+            timestamp_s=_safe_time(timestamp_s),
+            reason=reason,
+        )
+
+    @classmethod
+    def from_arrays(
+        cls,
+        distance_mm: Any,
+        target_status: Any,
+        timestamp_s: Any = 0.0,
+        *,
+        n_zones: int = _DEFAULT_ZONES,
+    ) -> ToFFrame:
+        """Build a frame from driver-like arrays; never raises.
+
+        Parameters
+        ----------
+        distance_mm : array_like, shape (n_zones,)
+            Distances (mm) in driver order: a list, numpy array or ctypes array.
+        target_status : array_like, shape (n_zones,)
+            ULD status codes; values outside 0..255 or not integral become 255.
+        timestamp_s : float
+            Frame time (s); a non-finite or non-numeric value becomes 0.0.
+        n_zones : int
+            Expected zone count (64 for 8x8, 16 for 4x4).
+
+        Returns
+        -------
+        ToFFrame
+            ``reason`` is None if both arrays were usable, else a short explanation.
+        """
+        t = _safe_time(timestamp_s)
+        dist, why = _as_vector(distance_mm, "distance_mm", n_zones)
+        if why is not None:
+            return cls.invalid(why, t, n_zones)
+        fast = _as_uint8(target_status, n_zones)
+        if fast is not None:  # the driver's own type: nothing to check
+            return cls(_readonly(dist), _readonly(fast), t, None)
+        stat, why = _as_vector(target_status, "target_status", n_zones)
+        if why is not None:
+            return cls.invalid(why, t, n_zones)
+        # A status that is not an integer in 0..255 cannot be a ULD code: treat as no target.
+        good = np.isfinite(stat) & (stat >= 0) & (stat <= 255) & (stat == np.round(stat))
+        status = np.where(good, stat, NO_TARGET_STATUS).astype(np.uint8)
+        return cls(_readonly(dist), _readonly(status), t, None)
+
+    @classmethod
+    def from_driver(cls, data: Any, timestamp_s: float = 0.0) -> ToFFrame:
+        """From the object ``vl53l5cx-ctypes``' ``get_data()`` returns; never raises.
+
+        Uses its ``distance_mm`` and ``target_status`` (first 64 entries: one target per zone).
+        """
+        try:
+            dist = np.asarray(data.distance_mm, dtype=float).reshape(-1)[:_DEFAULT_ZONES]
+            stat = np.asarray(data.target_status, dtype=float).reshape(-1)[:_DEFAULT_ZONES]
+        except Exception as err:  # a driver glitch must not stop the loop
+            return cls.invalid(f"driver data unusable: {type(err).__name__}", timestamp_s)
+        return cls.from_arrays(dist, stat, timestamp_s)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """The frame as the JSON object :func:`load_frame_json` reads (NaN written as null)."""
+        return {
+            "distance_mm": [None if math.isnan(v) else float(v) for v in self.distance_mm],
+            "target_status": [int(s) for s in self.target_status],
+            "timestamp_s": self.timestamp_s,
+        }
+
+
+def _readonly(a: NDArray) -> NDArray:
+    a.setflags(write=False)
+    return a
+
+
+def _safe_time(t: Any) -> float:
+    try:
+        v = float(t)
+    except (TypeError, ValueError):
+        return 0.0
+    return v if math.isfinite(v) else 0.0
+
+
+def _as_uint8(x: Any, n: int) -> NDArray[np.uint8] | None:
+    """A copy of ``x`` if it already is a uint8 vector of length n (numpy or ctypes), else None."""
+    try:
+        a = np.asarray(x) if not isinstance(x, list | tuple) else None
+    except Exception:  # an object numpy cannot look at: the slow path reports it
+        return None
+    if a is None or a.dtype != np.uint8 or a.shape != (n,):
+        return None
+    return a.copy()
+
+
+def _as_vector(x: Any, name: str, n: int) -> tuple[NDArray[np.float64], str | None]:
+    """``x`` as a float vector of length n, or a reason why it is not one."""
+    try:
+        a = np.array(x, dtype=float)
+    except (TypeError, ValueError, OverflowError) as err:
+        return np.empty(0), f"{name} is not numeric ({type(err).__name__})"
+    if a.ndim != 1:
+        return np.empty(0), f"{name} has shape {a.shape}, expected ({n},)"
+    if a.shape[0] != n:
+        return np.empty(0), f"{name} has {a.shape[0]} values, expected {n}"
+    return a, None
+
+
+
+
+# ------------------------------------------------------------------------- plane estimate
+
+@dataclass(frozen=True, eq=False)
+class PlaneEstimate:
+    """A landing-plane estimate in body FLU, or "no estimate" with a reason.
+
+    Angles are radians (the ``*_deg`` properties give degrees for reports); lengths m. When
+    ``valid`` is False the floats are NaN, the vectors NaN and ``reason`` says why; the counts
+    and masks are still filled.
+
+    Attributes
+    ----------
+    valid : bool
+    reason : str or None
+        None when valid.
+    normal : ndarray, shape (3,)
+        Unit normal (body frame), pointing from the plane toward the sensor.
+    point : ndarray, shape (3,)
+        A point of the plane: the centroid of the points used (body frame, m).
+    distance_m : float
+        Perpendicular distance from the sensor origin to the plane (m), > 0.
+    slope_rad : float
+        Angle between the normal and "up": body +z, or world up when an attitude was given.
+    aspect_rad : float
+        Downhill direction in the body frame, from +x toward +y, in [0, 2 pi); 0 for a level
+        plane.
+    sigma_rad, tau_rad : float
+        The thesis's orientation and inclination (eq 49-50), sigma = atan2(a, b) and
+        tau = -atan2(b, -c), from the normal (a, b, c) pointing *away* from the sensor (the
+        thesis's sign: level ground gives tau = 0), in the body frame; sigma is 0 for a level
+        plane, where eq 49 is undefined.
+    rms_m : float
+        RMS perpendicular residual of the points used (m).
+    noise_m : float
+        Estimated perpendicular noise sigma, sqrt(sum r^2 / (N - 3)) (m); 0 when N = 3.
+    n_valid : int
+        Points offered to the fit (valid, unshadowed zones).
+    n_inliers : int
+        Points the final least-squares step used (= n_valid for the SVD method).
+    normal_cov : ndarray, shape (3, 3)
+        First-order covariance of the normal (SPEC 9).
+    slope_aspect_cov_rad2 : ndarray, shape (2, 2)
+        First-order covariance of (slope, aspect) (rad^2).
+    slope_std_rad, aspect_std_rad : float
+        Their 1-sigma (rad); the aspect's is capped at pi (undefined near level).
+    inliers : ndarray of bool, shape (N,) or (n_zones,)
+        Points used by the final fit: per input point for the fit functions, per zone (driver
+        order) from :func:`qr01.perception.estimate.estimate_plane`.
+    zone_reasons : ndarray of uint8, shape (n_zones,) or None
+        :class:`~qr01.perception.validity.ZoneReason` per zone (estimate_plane only).
+    method : str
+        ``"svd"`` or ``"robust"``.
+    """
+
+    valid: bool
+    reason: str | None
+    normal: NDArray[np.float64]
+    point: NDArray[np.float64]
+    distance_m: float
+    slope_rad: float
+    aspect_rad: float
+    sigma_rad: float
+    tau_rad: float
+    rms_m: float
+    noise_m: float
+    n_valid: int
+    n_inliers: int
+    normal_cov: NDArray[np.float64]
+    slope_aspect_cov_rad2: NDArray[np.float64]
+    slope_std_rad: float
+    aspect_std_rad: float
+    inliers: NDArray[np.bool_]
+    zone_reasons: NDArray[np.uint8] | None = None
+    method: str = "svd"
+
+    @classmethod
+    def no_estimate(
+        cls,
+        reason: str,
+        *,
+        n_valid: int = 0,
+        inliers: NDArray[np.bool_] | None = None,
+        zone_reasons: NDArray[np.uint8] | None = None,
+        method: str = "svd",
+    ) -> PlaneEstimate:
+        """A "no estimate" result carrying ``reason``."""
+        nan = math.nan
+        return cls(
+            valid=False,
+            reason=reason,
+            normal=_NAN3,
+            point=_NAN3,
+            distance_m=nan,
+            slope_rad=nan,
+            aspect_rad=nan,
+            sigma_rad=nan,
+            tau_rad=nan,
+            rms_m=nan,
+            noise_m=nan,
+            n_valid=int(n_valid),
+            n_inliers=0,
+            normal_cov=np.full((3, 3), nan),
+            slope_aspect_cov_rad2=np.full((2, 2), nan),
+            slope_std_rad=nan,
+            aspect_std_rad=nan,
+            inliers=np.zeros(0, bool) if inliers is None else inliers,
+            zone_reasons=zone_reasons,
+            method=method,
+        )
+
+    # degrees for the edges (CLI, JSON, plots); the control loop uses the radians
+    @property
+    def slope_deg(self) -> float:
+        """``slope_rad`` in degrees."""
+        return math.degrees(self.slope_rad)
+
+    @property
+    def aspect_deg(self) -> float:
+        """``aspect_rad`` in degrees, [0, 360)."""
+        return math.degrees(self.aspect_rad)
+
+    @property
+    def sigma_deg(self) -> float:
+        """``sigma_rad`` in degrees."""
+        return math.degrees(self.sigma_rad)
+
+    @property
+    def tau_deg(self) -> float:
+        """``tau_rad`` in degrees."""
+        return math.degrees(self.tau_rad)
+
+    @property
+    def slope_std_deg(self) -> float:
+        """``slope_std_rad`` in degrees."""
+        return math.degrees(self.slope_std_rad)
+
+    @property
+    def aspect_std_deg(self) -> float:
+        """``aspect_std_rad`` in degrees."""
+        return math.degrees(self.aspect_std_rad)
+
+    @property
+    def slope_aspect_cov_deg2(self) -> NDArray[np.float64]:
+        """``slope_aspect_cov_rad2`` in deg^2, shape (2, 2)."""
+        return self.slope_aspect_cov_rad2 * (180.0 / math.pi) ** 2
+
+    def to_json_dict(self) -> dict[str, object]:
+        """JSON-ready summary (NaN as None): the keys ``qr01 perceive --json`` prints."""
+
+        def num(v: float) -> float | None:
+            return None if not math.isfinite(v) else float(v) + 0.0  # + 0.0: no "-0.0"
+
+        def vec(v: NDArray) -> list[float | None] | None:
+            return None if not np.all(np.isfinite(v)) else [float(x) + 0.0 for x in v]
+
+        out: dict[str, object] = {"valid": self.valid}
+        if not self.valid:
+            out["reason"] = self.reason
+        out.update(
+            {
+                "slope_deg": num(self.slope_deg),
+                "aspect_deg": num(self.aspect_deg),
+                "distance_m": num(self.distance_m),
+                "normal": vec(self.normal),
+                "point_m": vec(self.point),
+                "n_valid": self.n_valid,
+                "n_inliers": self.n_inliers,
+                "rms_m": num(self.rms_m),
+                "noise_m": num(self.noise_m),
+                "slope_std_deg": num(self.slope_std_deg),
+                "aspect_std_deg": num(self.aspect_std_deg),
+                "sigma_deg": num(self.sigma_deg),
+                "tau_deg": num(self.tau_deg),
+                "method": self.method,
+            }
+        )
+        return out
+
+
+# ------------------------------------------------------------------------------ odometry
 
 
 @dataclass(frozen=True)
@@ -25,16 +396,19 @@ class Odometry:
     Attributes
     ----------
     time_s : float
+        Time of the sample (s): simulated time, or the autopilot's time since boot.
     position_m : ndarray, shape (3,)
-        Body origin, world ENU.
+        Body origin, world ENU (m). On a real vehicle the local frame's zero is where the
+        autopilot put it, not the ground: heights that matter are relative (to the arming
+        point, or measured by the ToF).
     quat_wxyz : ndarray, shape (4,)
         World-from-body rotation.
     velocity_mps : ndarray, shape (3,)
-        Linear velocity of the body origin, world ENU.
+        Linear velocity of the body origin, world ENU (m/s).
     angular_velocity_radps : ndarray, shape (3,)
-        Body rates, body FLU.
+        Body rates, body FLU (rad/s).
     acceleration_mps2 : ndarray, shape (3,)
-        Linear acceleration, world ENU (gravity not included).
+        Linear acceleration, world ENU, gravity not included (m/s^2).
     """
 
     time_s: float
@@ -47,20 +421,29 @@ class Odometry:
     @property
     def rotation(self) -> NDArray[np.float64]:
         """World-from-body rotation matrix, shape (3, 3)."""
-        q = self.quat_wxyz / np.linalg.norm(self.quat_wxyz)
-        return quat_to_matrix(tuple(q))
+        return quat_to_matrix(self.quat_wxyz)
 
     @property
     def yaw_rad(self) -> float:
         """Heading of body x from world x toward world y (rad)."""
-        w, x, y, z = self.quat_wxyz
-        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return yaw_of(self.quat_wxyz)
 
     @property
     def tilt_rad(self) -> float:
         """Angle between body z and world z (rad)."""
-        _, x, y, _ = self.quat_wxyz / np.linalg.norm(self.quat_wxyz)
-        return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))
+        return tilt_of(self.quat_wxyz)
+
+
+# ---------------------------------------------------------------------------- leg output
+
+
+class LegStatus(StrEnum):
+    """What the leg controller could make of the latest frame."""
+
+    OK = "ok"
+    NO_ESTIMATE = "no_estimate"
+    TOO_HIGH = "too_high"  # plane beyond the useful height: yaw target held
+    OUT_OF_ENVELOPE = "out_of_envelope"  # steeper than the gear can take
 
 
 @dataclass(frozen=True)
@@ -71,17 +454,17 @@ class LegOutput:
     ----------
     time_s : float
     servo_target_rad : float
-        Filtered servo command, as on ``/joint_command``.
+        Filtered servo command, as on ``/joint_command`` (rad).
     yaw_target_rad : float or None
-        Heading that puts the slope across the legs; None until a first estimate.
+        Heading that puts the slope across the legs (rad); None until a first estimate.
     pad_distance_m : float or None
         Lowest pad to the estimated plane (m); None without an estimate.
-    slope_deg, aspect_deg : float or None
-        Estimated plane in the world frame (aspect: downhill, from world x toward y).
-    status : str
-        "ok", "no_estimate", "too_high" (yaw held), or "out_of_envelope".
+    slope_rad, aspect_rad : float or None
+        Estimated plane in the world frame (aspect: downhill, from world x toward y, in
+        [0, 2 pi)), rad.
+    status : LegStatus
     reason : str or None
-        Why, when the status is not "ok".
+        Why, when the status is not OK.
     estimate : PlaneEstimate
         The perception result behind it (body frame).
     """
@@ -90,8 +473,129 @@ class LegOutput:
     servo_target_rad: float
     yaw_target_rad: float | None
     pad_distance_m: float | None
-    slope_deg: float | None
-    aspect_deg: float | None
-    status: str
+    slope_rad: float | None
+    aspect_rad: float | None
+    status: LegStatus
     reason: str | None
     estimate: PlaneEstimate
+
+    @property
+    def slope_deg(self) -> float | None:
+        """``slope_rad`` in degrees, for reports."""
+        return None if self.slope_rad is None else math.degrees(self.slope_rad)
+
+    @property
+    def aspect_deg(self) -> float | None:
+        """``aspect_rad`` in degrees, [0, 360), for reports."""
+        return None if self.aspect_rad is None else math.degrees(self.aspect_rad)
+
+
+# ---------------------------------------------------------------------------- set-point
+
+
+@dataclass
+class PositionSetpoint:
+    """Local-frame set-point (world ENU): position, optional velocity feed-forward, yaw.
+
+    ``position_m`` entries may be NaN to fly that axis on ``velocity_mps`` alone, as PX4's
+    trajectory set-points allow.
+
+    Attributes
+    ----------
+    position_m : ndarray, shape (3,)
+        World ENU (m); NaN entries are not controlled.
+    yaw_rad : float
+        Heading of body x from world x toward world y (rad).
+    velocity_mps : ndarray, shape (3,)
+        Feed-forward velocity, world ENU (m/s).
+    """
+
+    position_m: NDArray[np.float64]
+    yaw_rad: float = 0.0
+    velocity_mps: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+
+
+# ---------------------------------------------------------------------------- protocols
+
+
+class VehicleLink(Protocol):
+    """What the mission needs of a vehicle: the simulated autopilot, or PX4 over MAVLink.
+
+    ``send_setpoint`` replaces the streamed set-point; ``set_offboard``, ``arm`` and
+    ``disarm`` return whether the autopilot accepted the request. ``armed`` and ``landed`` are
+    the autopilot's own belief (landed: its land detector says on the ground).
+    """
+
+    def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None: ...
+
+    def set_offboard(self, time_s: float) -> bool: ...
+
+    def arm(self) -> bool: ...
+
+    def disarm(self) -> bool: ...
+
+    @property
+    def armed(self) -> bool: ...
+
+    @property
+    def landed(self) -> bool: ...
+
+
+class ToFSource(Protocol):
+    """Where ToF frames come from: ``poll()`` gives the newest frame, or None if none is new."""
+
+    def poll(self) -> ToFFrame | None: ...
+
+
+class ServoSink(Protocol):
+    """Where servo targets go (rad, as on ``/joint_command``)."""
+
+    def command(self, servo_rad: float) -> None: ...
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """What observers get at the start of a run (:meth:`RunObserver.on_start`).
+
+    Attributes
+    ----------
+    time_s : float
+        The run's clock at the start (s).
+    gear : str
+    seed : int
+    planes : sequence of Plane
+        The target planes (world ENU): :class:`qr01.world.Plane`.
+    vehicle_parts : list of dict
+        Body and propeller shapes for log markers (see
+        :meth:`qr01.sim.simulator.Simulator.vehicle_parts`); empty on a real vehicle.
+    sim : Simulator or None
+        The simulator, for observers that render it (video); None on a real vehicle.
+    """
+
+    time_s: float
+    gear: str
+    seed: int
+    planes: Sequence[Any]
+    vehicle_parts: list[dict[str, object]]
+    sim: Any | None = None
+
+
+
+class RunObserver(Protocol):
+    """Something that watches a run (MCAP, time series, video): every method is optional.
+
+    ``on_start(info)`` once with the :class:`RunInfo`;
+    ``on_frame(t, frame, leg)`` after each ToF frame and leg-controller update;
+    ``on_record(t, odom, node, leg, truth)`` at the mission rate, with ``truth`` a mapping of
+    what only a simulator knows (empty on a real vehicle); ``on_finish(result)`` once.
+    Observers must not change the run: a run with observers equals one without.
+    """
+
+
+def notify(observers: Any, name: str, *args: Any) -> None:
+    """Call ``name(*args)`` on every observer that has it."""
+    for ob in observers:
+        fn = getattr(ob, name, None)
+        if fn is not None:
+            fn(*args)
+

@@ -12,8 +12,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pyarrow as pa
 
-from qr01.sim.judge import MAX_TILT_AT_REST_DEG
-
 
 def _save(fig: plt.Figure, path: Path) -> Path:
     fig.tight_layout()
@@ -91,8 +89,8 @@ def _errors_plot(table: pa.Table, path: Path) -> Path:
     return _save(fig, path)
 
 
-def _margin_plot(table: pa.Table, path: Path) -> Path:
-    """Tilt at rest against wind speed: how close the landings come to the 5 deg criterion."""
+def _margin_plot(table: pa.Table, path: Path, max_tilt_deg: float) -> Path:
+    """Tilt at rest against wind speed: how close the landings come to the criterion."""
     c = {
         k: np.array(table.column(k).to_pylist(), dtype=float)
         for k in ("wind_mps", "tilt_at_rest_deg", "slope_deg")
@@ -100,7 +98,7 @@ def _margin_plot(table: pa.Table, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     sc = ax.scatter(c["wind_mps"], c["tilt_at_rest_deg"], c=c["slope_deg"], s=8, cmap="viridis")
     fig.colorbar(sc, ax=ax, label="plane slope [deg]")
-    ax.axhline(MAX_TILT_AT_REST_DEG, color="C3", ls="--", lw=0.8, label="landing criterion")
+    ax.axhline(max_tilt_deg, color="C3", ls="--", lw=0.8, label="landing criterion")
     ax.set_xlabel("steady wind speed [m/s] (gusts: 1/4 of it)")
     ax.set_ylabel("tilt at rest [deg]")
     ax.set_title("margin: body tilt after the motors stop")
@@ -109,7 +107,9 @@ def _margin_plot(table: pa.Table, path: Path) -> Path:
     return _save(fig, path)
 
 
-def plot_campaign(summary: dict[str, Any], table: pa.Table, out: Path) -> list[Path]:
+def plot_campaign(
+    summary: dict[str, Any], table: pa.Table, out: Path, max_tilt_deg: float
+) -> list[Path]:
     """Write ``campaign_success_vs_slope.png``, ``campaign_success_vs_wind.png``,
     ``campaign_estimate_errors.png`` and ``campaign_tilt_vs_wind.png`` into ``out``."""
     if table.num_rows == 0:
@@ -129,5 +129,5 @@ def plot_campaign(summary: dict[str, Any], table: pa.Table, out: Path) -> list[P
             out / "campaign_success_vs_wind.png",
         ),
         _errors_plot(table, out / "campaign_estimate_errors.png"),
-        _margin_plot(table, out / "campaign_tilt_vs_wind.png"),
+        _margin_plot(table, out / "campaign_tilt_vs_wind.png", max_tilt_deg),
     ]

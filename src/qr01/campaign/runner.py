@@ -27,8 +27,8 @@ from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scen
 from qr01.campaign.stats import failure_reason
 from qr01.campaign.store import CampaignStore
 from qr01.config import VehicleConfig
-from qr01.sim.mission_run import LandingOutcome, run_mission
-from qr01.sim.world import Scenario
+from qr01.sim.run import LandingOutcome, run_mission
+from qr01.world import Scenario
 
 IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from qr01.config import VehicleConfig
-from qr01.sim.world import Scenario, ScenarioError, random_scenario
+from qr01.world import Scenario, ScenarioError, random_scenario
 
 MAX_SLOPE_DEG = 80.0  # what Plane accepts
 MAX_WIND_MPS = 30.0  # what Wind accepts

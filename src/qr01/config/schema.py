@@ -2,9 +2,9 @@
 
 Every physical parameter of QR01 lives here with its unit in the field name. Frames:
 body FLU (x forward, y left, z up) with the origin at the centre of the four motors, unless a
-field says otherwise (the centre of mass follows from :mod:`qr01.design.mass`). The planar
+field says otherwise (the centre of mass follows from :mod:`qr01.gear.mass`). The planar
 gear frame used by the thesis (ch. 3) has its origin on the servo axis, x to the vehicle's
-right and y up; see :mod:`qr01.design.linkage`.
+right and y up; see :mod:`qr01.gear.linkage`.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ class GearConfig(_Section):
 
     @model_validator(mode="after")
     def _linkage_closes(self) -> GearConfig:
-        from qr01.design.linkage import LinkageGeometry, check_closes
+        from qr01.gear.linkage import LinkageGeometry, check_closes
 
         problem = check_closes(LinkageGeometry.from_gear(self), math.radians(90.0))
         if problem is not None:
@@ -239,6 +239,41 @@ class LegControlConfig(_Section):
         description="Below this pad distance the servo and yaw targets are held: "
         "the footprint is tiny, the legs are in view and the noise floor dominates.",
     )
+    thaw_margin_m: float = Field(
+        0.15, ge=0.0, le=3.0, description="Pad distance above freeze_below_m that unfreezes (m)."
+    )
+    thaw_frames: int = Field(
+        3, ge=1, le=100, description="Frames above the thaw height before unfreezing (a take-off)."
+    )
+    level_enter_deg: float = Field(
+        2.5,
+        ge=0.0,
+        le=20.0,
+        description="Below this slope the downhill direction is noise (about 0.8 deg at 1 m): "
+        "the heading is held.",
+    )
+    level_leave_deg: float = Field(
+        3.5, ge=0.0, le=20.0, description="Hysteresis: the heading follows again above this."
+    )
+    on_plane_m: float = Field(
+        0.03, ge=0.0, le=0.5, description="Pad distance that counts as touching the plane (m)."
+    )
+    on_plane_s: float = Field(
+        2.0,
+        ge=0.0,
+        le=30.0,
+        description="Touching this long (rotors spooled down: 0.35 + 1 s) before the legs "
+        "level relative to gravity (s).",
+    )
+
+    @model_validator(mode="after")
+    def _level_order(self) -> LegControlConfig:
+        if self.level_leave_deg < self.level_enter_deg:
+            raise ValueError(
+                f"level_leave_deg ({self.level_leave_deg}) must be >= level_enter_deg "
+                f"({self.level_enter_deg})"
+            )
+        return self
 
 
 class MissionConfig(_Section):
@@ -261,6 +296,36 @@ class MissionConfig(_Section):
     no_estimate_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
     max_tilt_near_ground_deg: float = Field(20.0, gt=0.0, le=90.0)
     phase_timeout_s: float = Field(40.0, gt=1.0, le=600.0)
+    rate_hz: float = Field(
+        25.0,
+        ge=5.0,
+        le=200.0,
+        description="The landing node's mission rate, in simulation and on the Pi alike "
+        "(PX4 needs set-points faster than 2 Hz) (Hz).",
+    )
+    stream_before_offboard_s: float = Field(
+        0.5, ge=0.0, le=10.0, description="Set-points streamed before asking for offboard (s)."
+    )
+    arrive_xy_m: float = Field(0.15, gt=0.0, le=5.0, description="Over the target within (m).")
+    arrive_speed_mps: float = Field(0.3, gt=0.0, le=5.0, description="And slower than (m/s).")
+    altitude_tolerance_m: float = Field(
+        0.2, gt=0.0, le=5.0, description="Take-off done within this of the cruise height (m)."
+    )
+    approach_tolerance_m: float = Field(
+        0.1, gt=0.0, le=5.0, description="Approach height reached within (m)."
+    )
+    climb_back_tolerance_m: float = Field(
+        0.3, gt=0.0, le=5.0, description="Climb back done within this of the cruise height (m)."
+    )
+    servo_settle_extra_s: float = Field(
+        0.3, ge=0.0, le=10.0, description="Wait beyond half the servo's travel time (s)."
+    )
+    refuse_after_s: float = Field(
+        1.0, ge=0.0, le=30.0, description="Out of envelope this long: refuse the plane (s)."
+    )
+    near_ground_m: float = Field(
+        0.3, gt=0.0, le=5.0, description="Pad distance below which the tilt check applies (m)."
+    )
 
 
 class AutopilotConfig(_Section):
@@ -277,6 +342,76 @@ class AutopilotConfig(_Section):
         0.3, gt=0.0, le=1.0, description="Collective below this fraction of hover: landed."
     )
     land_time_s: float = Field(1.0, ge=0.0, le=10.0, description="Conditions must hold this long.")
+
+
+class FlightConfig(_Section):
+    """Gains and limits of the PX4-like cascade, with PX4's parameter names and defaults.
+
+    Position and attitude gains are PX4's, already physical (1/s). PX4's rate gains act on a
+    normalised torque whose scale depends on the airframe, so the rate loop here is written in
+    angular acceleration (rad/s^2 per rad/s) and multiplied by the inertia.
+    """
+
+    pos_xy_p_per_s: float = Field(0.95, gt=0.0, le=10.0, description="MPC_XY_P.")
+    pos_z_p_per_s: float = Field(1.0, gt=0.0, le=10.0, description="MPC_Z_P.")
+    vel_xy_p_per_s: float = Field(1.8, gt=0.0, le=20.0, description="MPC_XY_VEL_P_ACC.")
+    vel_xy_i_per_s2: float = Field(0.4, ge=0.0, le=20.0, description="MPC_XY_VEL_I_ACC.")
+    vel_xy_d: float = Field(0.2, ge=0.0, le=2.0, description="MPC_XY_VEL_D_ACC.")
+    vel_z_p_per_s: float = Field(4.0, gt=0.0, le=30.0, description="MPC_Z_VEL_P_ACC.")
+    vel_z_i_per_s2: float = Field(2.0, ge=0.0, le=30.0, description="MPC_Z_VEL_I_ACC.")
+    vel_z_d: float = Field(0.0, ge=0.0, le=2.0, description="MPC_Z_VEL_D_ACC.")
+    vel_xy_max_mps: float = Field(
+        3.0, gt=0.0, le=20.0, description="MPC_XY_VEL_MAX (PX4 12; indoors-sized)."
+    )
+    vel_up_max_mps: float = Field(3.0, gt=0.0, le=20.0, description="MPC_Z_VEL_MAX_UP.")
+    vel_down_max_mps: float = Field(1.5, gt=0.0, le=20.0, description="MPC_Z_VEL_MAX_DN.")
+    tilt_max_deg: float = Field(45.0, gt=0.0, le=89.0, description="MPC_TILTMAX_AIR.")
+    thrust_min_frac: float = Field(0.08, ge=0.0, lt=1.0, description="MPC_THR_MIN.")
+    thrust_max_frac: float = Field(1.0, gt=0.0, le=1.0, description="MPC_THR_MAX.")
+    att_p_per_s: Vec3 = Field(
+        (6.5, 6.5, 2.8), description="MC_ROLL_P, MC_PITCH_P, MC_YAW_P."
+    )
+    yaw_weight: float = Field(0.4, gt=0.0, le=1.0, description="MC_YAW_WEIGHT.")
+    rate_max_dps: Vec3 = Field(
+        (220.0, 220.0, 200.0), description="MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX."
+    )
+    yaw_rate_auto_max_dps: float = Field(45.0, gt=0.0, le=360.0, description="MPC_YAWRAUTO_MAX.")
+    rate_p_per_s: Vec3 = Field((20.0, 20.0, 8.0), description="Rate P (rad/s^2 per rad/s).")
+    rate_i_per_s2: Vec3 = Field((10.0, 10.0, 4.0), description="Rate I (rad/s^2 per rad).")
+    rate_d: Vec3 = Field((0.15, 0.15, 0.0), description="Rate D (rad/s^2 per rad/s^2).")
+    rate_i_limit_radps2: float = Field(10.0, ge=0.0, le=1e3, description="Rate I clamp.")
+
+    @field_validator("att_p_per_s", "rate_max_dps", "rate_p_per_s", "rate_i_per_s2", "rate_d")
+    @classmethod
+    def _non_negative(cls, v: Vec3) -> Vec3:
+        if not all(math.isfinite(c) and c >= 0.0 for c in v):
+            raise ValueError(f"every component must be finite and >= 0, got {list(v)}")
+        return v
+
+    @model_validator(mode="after")
+    def _thrust_order(self) -> FlightConfig:
+        if self.thrust_min_frac >= self.thrust_max_frac:
+            raise ValueError(
+                f"thrust_min_frac ({self.thrust_min_frac}) must be < thrust_max_frac "
+                f"({self.thrust_max_frac})"
+            )
+        return self
+
+
+class JudgeConfig(_Section):
+    """Physics-only judgement of a landing (what counts as success)."""
+
+    max_tilt_at_rest_deg: float = Field(
+        5.0, gt=0.0, le=45.0, description="Body tilt at the end of the rest below this."
+    )
+    max_slide_m: float = Field(
+        0.02, gt=0.0, le=1.0, description="Pads slide less than this during the rest (m)."
+    )
+    min_rest_frac: float = Field(
+        0.5, gt=0.0, le=1.0, description="A rest shorter than this part of mission.rest_s "
+        "does not count as a landing.",
+    )
+    rate_hz: float = Field(50.0, ge=5.0, le=500.0, description="Judge rate of sim serve (Hz).")
 
 
 class DesignConfig(_Section):
@@ -297,6 +432,8 @@ class VehicleConfig(_Section):
     leg_control: LegControlConfig = LegControlConfig()
     mission: MissionConfig = MissionConfig()
     autopilot: AutopilotConfig = AutopilotConfig()
+    flight: FlightConfig = FlightConfig()
+    judge: JudgeConfig = JudgeConfig()
     aero: AeroConfig = AeroConfig()
     sim: SimConfig = SimConfig()
     design: DesignConfig = DesignConfig()

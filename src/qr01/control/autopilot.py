@@ -24,7 +24,9 @@ from enum import StrEnum
 import numpy as np
 
 from qr01.config import VehicleConfig
-from qr01.control.flight import Airframe, FlightController, FlightGains, PositionSetpoint
+from qr01.control.flight import Airframe, FlightController, FlightGains
+from qr01.geometry import GRAVITY_MPS2
+from qr01.ports import PositionSetpoint
 
 LAND_DESCENT_MPS = 0.5
 GROUND_CONTACT_S = 0.35  # PX4 land detector: ground-contact trigger time
@@ -62,8 +64,9 @@ class Autopilot:
     def __init__(self, cfg: VehicleConfig, airframe: Airframe, gains: FlightGains | None = None):
         self.cfg = cfg.autopilot
         every = max(1, round(self.cfg.control_hz / self.cfg.position_hz))
+        gains = gains or FlightGains.from_config(cfg.flight)
         self.controller = FlightController(airframe, gains, position_every=every)
-        self.hover_n = airframe.mass_kg * 9.81
+        self.hover_n = airframe.mass_kg * GRAVITY_MPS2
         self.dt = 1.0 / self.cfg.control_hz
         self.armed = False
         self.mode = Mode.MANUAL

@@ -15,45 +15,82 @@ gains give the rate loop a bandwidth below the motors' (1 / 12.5 ms).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-GRAVITY = 9.81
-E_Z = np.array([0.0, 0.0, 1.0])
+from qr01.config.schema import FlightConfig
+from qr01.geometry import (
+    GRAVITY_MPS2,
+    Quat,
+    Vec,
+    body_axis_z,
+    cross,
+    quat_conj,
+    quat_from_matrix,
+    quat_from_two_vectors,
+    quat_mul,
+)
+from qr01.ports import PositionSetpoint
 
 
 @dataclass(frozen=True)
 class FlightGains:
-    """Cascade gains and limits; PX4 parameter names in the comments."""
+    """Cascade gains and limits in the units the loops use (rad, not deg); PX4 names in
+    :class:`~qr01.config.schema.FlightConfig`, where the values live."""
 
-    pos_xy_p: float = 0.95  # MPC_XY_P [1/s]
-    pos_z_p: float = 1.0  # MPC_Z_P [1/s]
-    vel_xy_p: float = 1.8  # MPC_XY_VEL_P_ACC [1/s]
-    vel_xy_i: float = 0.4  # MPC_XY_VEL_I_ACC [1/s^2]
-    vel_xy_d: float = 0.2  # MPC_XY_VEL_D_ACC [-]
-    vel_z_p: float = 4.0  # MPC_Z_VEL_P_ACC [1/s]
-    vel_z_i: float = 2.0  # MPC_Z_VEL_I_ACC [1/s^2]
-    vel_z_d: float = 0.0  # MPC_Z_VEL_D_ACC [-]
-    vel_xy_max: float = 3.0  # MPC_XY_VEL_MAX [m/s] (PX4 12; indoors-sized)
-    vel_up_max: float = 3.0  # MPC_Z_VEL_MAX_UP [m/s]
-    vel_down_max: float = 1.5  # MPC_Z_VEL_MAX_DN [m/s]
-    tilt_max_rad: float = math.radians(45.0)  # MPC_TILTMAX_AIR
-    thrust_min_frac: float = 0.08  # MPC_THR_MIN [-] of full thrust
-    thrust_max_frac: float = 1.0  # MPC_THR_MAX
-    att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)  # MC_ROLL_P, MC_PITCH_P, MC_YAW_P
-    yaw_weight: float = 0.4  # MC_YAW_WEIGHT
-    rate_max_radps: tuple[float, float, float] = (
-        math.radians(220.0),
-        math.radians(220.0),
-        math.radians(200.0),
-    )  # MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
-    yaw_rate_auto_max_radps: float = math.radians(45.0)  # MPC_YAWRAUTO_MAX
-    rate_p: tuple[float, float, float] = (20.0, 20.0, 8.0)  # [rad/s^2 per rad/s]
-    rate_i: tuple[float, float, float] = (10.0, 10.0, 4.0)
-    rate_d: tuple[float, float, float] = (0.15, 0.15, 0.0)
-    rate_i_limit: float = 10.0  # [rad/s^2]
+    pos_xy_p: float
+    pos_z_p: float
+    vel_xy_p: float
+    vel_xy_i: float
+    vel_xy_d: float
+    vel_z_p: float
+    vel_z_i: float
+    vel_z_d: float
+    vel_xy_max: float
+    vel_up_max: float
+    vel_down_max: float
+    tilt_max_rad: float
+    thrust_min_frac: float
+    thrust_max_frac: float
+    att_p: tuple[float, float, float]
+    yaw_weight: float
+    rate_max_radps: tuple[float, float, float]
+    yaw_rate_auto_max_radps: float
+    rate_p: tuple[float, float, float]
+    rate_i: tuple[float, float, float]
+    rate_d: tuple[float, float, float]
+    rate_i_limit: float
+
+    @classmethod
+    def from_config(cls, f: FlightConfig | None = None) -> FlightGains:
+        """From the config's ``flight`` section (default: its defaults, PX4's)."""
+        f = f or FlightConfig()
+        return cls(
+            pos_xy_p=f.pos_xy_p_per_s,
+            pos_z_p=f.pos_z_p_per_s,
+            vel_xy_p=f.vel_xy_p_per_s,
+            vel_xy_i=f.vel_xy_i_per_s2,
+            vel_xy_d=f.vel_xy_d,
+            vel_z_p=f.vel_z_p_per_s,
+            vel_z_i=f.vel_z_i_per_s2,
+            vel_z_d=f.vel_z_d,
+            vel_xy_max=f.vel_xy_max_mps,
+            vel_up_max=f.vel_up_max_mps,
+            vel_down_max=f.vel_down_max_mps,
+            tilt_max_rad=math.radians(f.tilt_max_deg),
+            thrust_min_frac=f.thrust_min_frac,
+            thrust_max_frac=f.thrust_max_frac,
+            att_p=tuple(f.att_p_per_s),  # type: ignore[arg-type]
+            yaw_weight=f.yaw_weight,
+            rate_max_radps=tuple(math.radians(v) for v in f.rate_max_dps),  # type: ignore[arg-type]
+            yaw_rate_auto_max_radps=math.radians(f.yaw_rate_auto_max_dps),
+            rate_p=tuple(f.rate_p_per_s),  # type: ignore[arg-type]
+            rate_i=tuple(f.rate_i_per_s2),  # type: ignore[arg-type]
+            rate_d=tuple(f.rate_d),  # type: ignore[arg-type]
+            rate_i_limit=f.rate_i_limit_radps2,
+        )
 
 
 @dataclass(frozen=True)
@@ -85,110 +122,13 @@ class Airframe:
         return np.vstack([np.ones(4), p[:, 1], -p[:, 0], self.rotor_yaw_m])
 
 
-@dataclass
-class PositionSetpoint:
-    """Local-frame set-point (world ENU): position, optional velocity feed-forward, yaw.
-
-    ``position_m`` entries may be NaN to fly that axis on ``velocity_mps`` alone, as PX4's
-    trajectory set-points allow.
-    """
-
-    position_m: NDArray[np.float64]
-    yaw_rad: float = 0.0
-    velocity_mps: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
-
-
-Vec = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
-
-# Small-vector math on plain floats: the cascade runs at hundreds of hertz inside Python, where
-# numpy's per-call overhead on 3-vectors costs more than the arithmetic (measured: 158 us per
-# update with numpy, see docs/simulation.md).
-
-
-def quat_mul(a: Quat, b: Quat) -> Quat:
-    """Hamilton product of (w, x, y, z) quaternions."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def quat_conj(q: Quat) -> Quat:
-    """Conjugate (inverse of a unit quaternion)."""
-    return (q[0], -q[1], -q[2], -q[3])
-
-
-def _cross(u: Vec, v: Vec) -> Vec:
-    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
-
-
-def _normalize(v: tuple[float, ...]) -> tuple[float, ...]:
-    n = math.sqrt(sum(c * c for c in v))
-    return tuple(c / n for c in v)
-
-
-def quat_from_two_vectors(u: Vec, v: Vec) -> Quat:
-    """Shortest rotation taking unit vector u onto unit vector v, (w, x, y, z)."""
-    c = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-    if c < -1.0 + 1e-9:  # opposite: half a turn about any perpendicular axis
-        axis = _cross(u, (1.0, 0.0, 0.0))
-        if abs(axis[0]) + abs(axis[1]) + abs(axis[2]) < 1e-6:
-            axis = _cross(u, (0.0, 1.0, 0.0))
-        ax = _normalize(axis)
-        return (0.0, ax[0], ax[1], ax[2])
-    a = _cross(u, v)
-    return _normalize((1.0 + c, a[0], a[1], a[2]))  # type: ignore[return-value]
-
-
-def quat_from_matrix(r: NDArray) -> Quat:
-    """(w, x, y, z) from a rotation matrix, shape (3, 3) (Shepperd's method)."""
-    r = np.asarray(r, dtype=float)
-    t = float(np.trace(r))
-    if t > 0.0:
-        s = 2.0 * math.sqrt(t + 1.0)
-        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
-    else:
-        i = int(np.argmax(np.diag(r)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
-        q = [0.0, 0.0, 0.0, 0.0]
-        q[0] = (r[k, j] - r[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (r[j, i] + r[i, j]) / s
-        q[1 + k] = (r[k, i] + r[i, k]) / s
-    return _normalize(tuple(float(c) for c in q))  # type: ignore[return-value]
-
-
-def _body_axis_z(q: Quat) -> Vec:
-    """Third column of the rotation matrix of q: body z in the world frame."""
-    w, x, y, z = q
-    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-
-
-def quat_to_matrix(q: Quat) -> NDArray:
-    """Rotation matrix of a unit (w, x, y, z) quaternion, shape (3, 3)."""
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def body_z_to_attitude(body_z: Vec, yaw_rad: float) -> Quat:
     """PX4's ControlMath::bodyzToAttitude in ENU/FLU: thrust axis and yaw -> quaternion."""
     y_c = (-math.sin(yaw_rad), math.cos(yaw_rad), 0.0)
-    x_b = _cross(y_c, body_z)
+    x_b = cross(y_c, body_z)
     n = math.sqrt(x_b[0] ** 2 + x_b[1] ** 2 + x_b[2] ** 2)
     x_b = (x_b[0] / n, x_b[1] / n, x_b[2] / n) if n > 1e-6 else (1.0, 0.0, 0.0)
-    y_b = _cross(body_z, x_b)
+    y_b = cross(body_z, x_b)
     # Shepperd on the columns (x_b, y_b, body_z) without building an array
     m00, m11, m22 = x_b[0], y_b[1], body_z[2]
     t = m00 + m11 + m22
@@ -212,7 +152,7 @@ class FlightController:
         if position_every < 1:
             raise ValueError(f"position_every must be >= 1, got {position_every}")
         self.air = airframe
-        self.gains = gains or FlightGains()
+        self.gains = gains or FlightGains.from_config()
         self.position_every = position_every
         inv = np.linalg.inv(airframe.allocation())
         # columns of the inverse allocation as float tuples for the hot path
@@ -267,7 +207,7 @@ class FlightController:
             m * (kp[k] * err[k] + self._vel_int[k] + kd[k] * (err[k] - prev[k]) / dt)
             for k in range(3)
         ]
-        force[2] += m * GRAVITY
+        force[2] += m * GRAVITY_MPS2
         f_max = 4.0 * self.air.max_thrust_n * g.thrust_max_frac
         f_min = 4.0 * self.air.max_thrust_n * g.thrust_min_frac
         # vertical priority, then the tilt and the remaining thrust cap the horizontal part
@@ -290,7 +230,7 @@ class FlightController:
     def rate_setpoint(self, q: Quat, q_sp: Quat) -> Vec:
         """PX4's quaternion attitude controller with reduced yaw weight (rad/s, body)."""
         g = self.gains
-        q_red = quat_mul(quat_from_two_vectors(_body_axis_z(q), _body_axis_z(q_sp)), q)
+        q_red = quat_mul(quat_from_two_vectors(body_axis_z(q), body_axis_z(q_sp)), q)
         q_mix = quat_mul(quat_conj(q_red), q_sp)
         if q_mix[0] < 0.0:
             q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
@@ -328,7 +268,7 @@ class FlightController:
             j[1][0] * rate[0] + j[1][1] * rate[1] + j[1][2] * rate[2],
             j[2][0] * rate[0] + j[2][1] * rate[1] + j[2][2] * rate[2],
         )
-        gyro = _cross(rate, j_rate)
+        gyro = cross(rate, j_rate)
         return (j_alpha[0] + gyro[0], j_alpha[1] + gyro[1], j_alpha[2] + gyro[2])
 
     def allocate(self, collective_n: float, torque_nm: Vec) -> list[float]:

@@ -31,41 +31,31 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
-from qr01.design.envelope import case2_max_slope
-from qr01.design.linkage import (
+from qr01.gear.envelope import case2_max_slope
+from qr01.gear.linkage import (
     LinkageGeometry,
     contact_range,
     forward,
     forward_scalar,
     inverse,
 )
+from qr01.geometry import wrap_pi
 from qr01.perception.estimate import estimate_plane
-from qr01.perception.frame import ToFFrame
-from qr01.perception.plane import PlaneEstimate
 from qr01.perception.zones import ZoneGeometry
-from qr01.ports import LegOutput, Odometry
-
-# Below LEVEL_ENTER_DEG the downhill direction is noise (slope noise is ~0.8 deg at 1 m): the
-# heading is held until the slope reads above LEVEL_LEAVE_DEG.
-LEVEL_ENTER_DEG = 2.5
-LEVEL_LEAVE_DEG = 3.5
-THAW_MARGIN_M = 0.15
-THAW_FRAMES = 3
-ON_PLANE_M = 0.03  # pad distance that counts as touching
-ON_PLANE_FRAMES = 30  # 2 s at 15 Hz: after the rotors have spooled down (0.35 + 1 s)
+from qr01.ports import LegOutput, LegStatus, Odometry, PlaneEstimate, ToFFrame
 
 
-def wrap_pi(angle: float) -> float:
-    """Angle wrapped to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def max_landing_slope_deg(cfg: VehicleConfig) -> float:
-    """Steepest plane the gear is asked to take: reach and envelope, minus the margin (deg)."""
+def max_landing_slope_rad(cfg: VehicleConfig) -> float:
+    """Steepest plane the gear is asked to take: reach and envelope, minus the margin (rad)."""
     geom = LinkageGeometry.from_gear(cfg.gear)
     reach = contact_range(geom, math.radians(cfg.servo.range_deg))[1]
     env = case2_max_slope(cfg.gear.leg_m, cfg.gear.pivot_spacing_m, cfg.body.footprint_m)
-    return math.degrees(min(reach, env.max_slope_rad)) - cfg.leg_control.envelope_margin_deg
+    return min(reach, env.max_slope_rad) - math.radians(cfg.leg_control.envelope_margin_deg)
+
+
+def max_landing_slope_deg(cfg: VehicleConfig) -> float:
+    """:func:`max_landing_slope_rad` in degrees, for reports and refusal checks."""
+    return math.degrees(max_landing_slope_rad(cfg))
 
 
 def pad_distance(
@@ -119,7 +109,12 @@ class LegController:
         self.geometry = LinkageGeometry.from_gear(cfg.gear)
         self.zones = ZoneGeometry.from_config(cfg.tof)
         self.servo_limit_rad = math.radians(cfg.servo.range_deg)
-        self.max_slope_deg = max_landing_slope_deg(cfg)
+        lc = cfg.leg_control
+        self.max_slope_rad = max_landing_slope_rad(cfg)
+        self.level_enter_rad = math.radians(lc.level_enter_deg)
+        self.level_leave_rad = math.radians(lc.level_leave_deg)
+        # a frame count, not a time: frames are what the controller sees
+        self.on_plane_frames = max(1, round(lc.on_plane_s * cfg.tof.rate_hz))
         self.servo_cmd_rad = initial_servo_rad
         self.yaw_target_rad: float | None = None
         self._last_time: float | None = None
@@ -150,7 +145,7 @@ class LegController:
     def _output(
         self,
         t: float,
-        status: str,
+        status: LegStatus,
         reason: str | None,
         est: PlaneEstimate,
         slope: float | None = None,
@@ -174,32 +169,36 @@ class LegController:
         )
         if not est.valid:
             self._last_time = t
-            return self._output(t, "no_estimate", est.reason, est)
+            return self._output(t, LegStatus.NO_ESTIMATE, est.reason, est)
         n_world = odom.rotation @ est.normal
-        slope = math.degrees(math.acos(max(-1.0, min(1.0, float(n_world[2])))))
+        slope = math.acos(max(-1.0, min(1.0, float(n_world[2]))))
         downhill = math.atan2(float(n_world[1]), float(n_world[0]))
-        aspect = math.degrees(downhill) % 360.0
+        aspect = downhill % (2.0 * math.pi)
         if est.distance_m > self.cfg.leg_control.useful_height_m:
             self._last_time = t
             return self._output(
-                t, "too_high", f"plane {est.distance_m:.2f} m away", est, slope, aspect
+                t, LegStatus.TOO_HIGH, f"plane {est.distance_m:.2f} m away", est, slope, aspect
             )
         if self._frozen:  # the gear is set: only the pad distance follows the (noisy) plane
             self._filter(self._frozen_target, t)
             self._last_time = t
             dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
-            self._on_plane = self._on_plane + 1 if dist < ON_PLANE_M else 0
-            if self._on_plane >= ON_PLANE_FRAMES:
+            on_plane = dist < self.cfg.leg_control.on_plane_m
+            self._on_plane = self._on_plane + 1 if on_plane else 0
+            if self._on_plane >= self.on_plane_frames:
                 # the weight is on the pads: now level the body relative to gravity
                 self._frozen_target = self._rest_target
             self._update_freeze(dist)
-            return self._output(t, "ok", None, est, *self._held, dist)
-        if slope > self.max_slope_deg:
+            return self._output(t, LegStatus.OK, None, est, *self._held, dist)
+        if slope > self.max_slope_rad:
             self._last_time = t
-            why = f"slope {slope:.1f} deg beyond the gear's {self.max_slope_deg:.1f} deg"
-            return self._output(t, "out_of_envelope", why, est, slope, aspect)
+            why = (
+                f"slope {math.degrees(slope):.1f} deg beyond the gear's "
+                f"{math.degrees(self.max_slope_rad):.1f} deg"
+            )
+            return self._output(t, LegStatus.OUT_OF_ENVELOPE, why, est, slope, aspect)
         # nearly level, the downhill direction is noise: hold the heading (with hysteresis)
-        self.level = slope < (LEVEL_LEAVE_DEG if self.level else LEVEL_ENTER_DEG)
+        self.level = slope < (self.level_leave_rad if self.level else self.level_enter_rad)
         if not self.level:
             self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
         elif self.yaw_target_rad is None:
@@ -214,7 +213,7 @@ class LegController:
             self._frozen_target = self.servo_cmd_rad
             self._rest_target = self._servo_for(self._level_normal(n_world, odom.yaw_rad))
             self._on_plane = 0
-        return self._output(t, "ok", None, est, slope, aspect, dist)
+        return self._output(t, LegStatus.OK, None, est, slope, aspect, dist)
 
     @staticmethod
     def _level_normal(n_world: NDArray, yaw_rad: float) -> NDArray:
@@ -227,15 +226,16 @@ class LegController:
         )
 
     def _update_freeze(self, pad_distance_m: float) -> bool:
-        """Freeze below ``freeze_below_m`` of pad distance; thaw only after three frames well
-        above it (a take-off), so that one bad fit near the ground cannot undo the freeze.
-        Returns True on the frame that freezes."""
-        limit = self.cfg.leg_control.freeze_below_m
+        """Freeze below ``freeze_below_m`` of pad distance; thaw only after ``thaw_frames``
+        frames well above it (a take-off), so that one bad fit near the ground cannot undo the
+        freeze. Returns True on the frame that freezes."""
+        lc = self.cfg.leg_control
         if not self._frozen:
-            self._frozen = pad_distance_m < limit
+            self._frozen = pad_distance_m < lc.freeze_below_m
             self._above = 0
             return self._frozen
-        self._above = self._above + 1 if pad_distance_m > limit + THAW_MARGIN_M else 0
-        if self._above >= THAW_FRAMES:
+        well_above = pad_distance_m > lc.freeze_below_m + lc.thaw_margin_m
+        self._above = self._above + 1 if well_above else 0
+        if self._above >= lc.thaw_frames:
             self._frozen = False
         return False

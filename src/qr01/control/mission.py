@@ -16,40 +16,16 @@ PX4 over MAVLink) and reads the leg controller's :class:`~qr01.ports.LegOutput`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Protocol
+from typing import Any
 
 import numpy as np
 
 from qr01.config import VehicleConfig
-from qr01.control.flight import PositionSetpoint
-from qr01.control.leg_controller import LEVEL_ENTER_DEG, wrap_pi
-from qr01.ports import LegOutput, Odometry
-
-STREAM_BEFORE_OFFBOARD_S = 0.5
-ARRIVE_XY_M = 0.15
-ARRIVE_SPEED_MPS = 0.3
-SERVO_SETTLE_EXTRA_S = 0.3
-
-
-class VehicleLink(Protocol):
-    """What the mission needs of a vehicle (simulated autopilot or PX4 over MAVLink)."""
-
-    def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None: ...
-
-    def set_offboard(self, time_s: float) -> bool: ...
-
-    def arm(self) -> bool: ...
-
-    def disarm(self) -> bool: ...
-
-    @property
-    def armed(self) -> bool: ...
-
-    @property
-    def landed(self) -> bool: ...
-
+from qr01.geometry import wrap_pi
+from qr01.ports import LegOutput, LegStatus, Odometry, PositionSetpoint, VehicleLink
 
 LANDING_PHASES = frozenset({"align", "descend", "touchdown"})
 
@@ -79,6 +55,12 @@ class Target:
     top_z_m: float
 
 
+def targets_at(planes: Sequence[Any]) -> list[Target]:
+    """Targets at the planes' centres (``centre_m``, world ENU): known positions, as in the
+    thesis."""
+    return [Target(p.centre_m[0], p.centre_m[1], p.centre_m[2]) for p in planes]
+
+
 @dataclass
 class Attempt:
     """The mission's own record of one target (physics judges the landing separately)."""
@@ -86,8 +68,8 @@ class Attempt:
     index: int
     outcome: str = "pending"  # "landed", "refused", "aborted"
     reason: str | None = None
-    est_slope_deg: float | None = None
-    est_aspect_deg: float | None = None
+    est_slope_rad: float | None = None
+    est_aspect_rad: float | None = None
     descent_start_s: float | None = None
     touchdown_s: float | None = None
     rest_start_s: float | None = None
@@ -99,7 +81,7 @@ class MissionState:
     """Everything the mission remembers between updates."""
 
     phase: Phase = Phase.STREAM
-    phase_start_s: float = 0.0
+    phase_start_s: float | None = None  # set by the first update: clocks need not start at 0
     target_index: int = 0
     yaw_sp_rad: float | None = None
     hold_xy: tuple[float, float] | None = None
@@ -113,7 +95,7 @@ class MissionState:
 
 
 class Mission:
-    """The thesis's offboard node: ``update(t, odom, leg)`` at a steady rate (e.g. 50 Hz).
+    """The thesis's offboard node: ``update(t, odom, leg)`` at ``mission.rate_hz``.
 
     Parameters
     ----------
@@ -128,8 +110,12 @@ class Mission:
         self.targets = list(targets)
         self.link = link
         self.s = MissionState(attempts=[Attempt(i) for i in range(len(targets))])
-        self._yaw_rate = math.radians(45.0)  # MPC_YAWRAUTO_MAX
+        self._yaw_rate = math.radians(cfg.flight.yaw_rate_auto_max_dps)
         self._servo_travel_s = math.radians(2 * cfg.servo.range_deg) / cfg.servo.speed_rad_s
+        self._level_rad = math.radians(cfg.leg_control.level_enter_deg)
+        self._align_tol_rad = math.radians(cfg.mission.align_tolerance_deg)
+        self._servo_tol_rad = math.radians(cfg.mission.servo_tolerance_deg)
+        self._max_tilt_rad = math.radians(cfg.mission.max_tilt_near_ground_deg)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -152,7 +138,7 @@ class Mission:
         self.s.near_zero_since = None
 
     def _elapsed(self, t: float) -> float:
-        return t - self.s.phase_start_s
+        return t - (t if self.s.phase_start_s is None else self.s.phase_start_s)
 
     def _slew_yaw(self, target: float | None, yaw_now: float, dt: float) -> float:
         if self.s.yaw_sp_rad is None:
@@ -172,7 +158,7 @@ class Mission:
         if a.outcome == "pending":
             a.outcome, a.reason = outcome, reason
             if outcome == "refused" and self.s.refused_estimate is not None:
-                a.est_slope_deg, a.est_aspect_deg = self.s.refused_estimate
+                a.est_slope_rad, a.est_aspect_rad = self.s.refused_estimate
         self.s.hold_xy = None
         self._go(Phase.CLIMB_BACK if outcome != "landed" else Phase.REST, t)
 
@@ -186,19 +172,18 @@ class Mission:
     def _track_leg(self, t: float, leg: LegOutput | None) -> None:
         if leg is None:
             return
-        if leg.status in ("ok", "out_of_envelope"):
+        oob = leg.status == LegStatus.OUT_OF_ENVELOPE
+        if leg.status == LegStatus.OK or oob:
             self.s.last_estimate_s = t
         if self.s.phase in LANDING_PHASES:
-            if leg.status == "ok":  # the estimate the gear is set for
-                self.attempt.est_slope_deg = leg.slope_deg
-                self.attempt.est_aspect_deg = leg.aspect_deg
-            elif leg.status == "out_of_envelope":
-                self.s.refused_estimate = (leg.slope_deg, leg.aspect_deg)
-        self.s.out_of_envelope_since = (
-            (self.s.out_of_envelope_since or t) if leg.status == "out_of_envelope" else None
-        )
-        tol = math.radians(self.m.servo_tolerance_deg)
-        if self.s.last_servo_cmd is None or abs(leg.servo_target_rad - self.s.last_servo_cmd) > tol:
+            if leg.status == LegStatus.OK:  # the estimate the gear is set for
+                self.attempt.est_slope_rad = leg.slope_rad
+                self.attempt.est_aspect_rad = leg.aspect_rad
+            elif oob:
+                self.s.refused_estimate = (leg.slope_rad, leg.aspect_rad)
+        self.s.out_of_envelope_since = (self.s.out_of_envelope_since or t) if oob else None
+        last = self.s.last_servo_cmd
+        if last is None or abs(leg.servo_target_rad - last) > self._servo_tol_rad:
             self.s.servo_steady_since = t
             self.s.last_servo_cmd = leg.servo_target_rad
 
@@ -207,7 +192,7 @@ class Mission:
         m = self.m
         refusable = self.s.phase in (Phase.ALIGN, Phase.DESCEND)  # never once on the plane
         oob = self.s.out_of_envelope_since
-        if refusable and oob is not None and t - oob > 1.0:
+        if refusable and oob is not None and t - oob > m.refuse_after_s:
             self._finish_target(t, "refused", leg.reason if leg else "out of envelope")
             return True
         since = (
@@ -216,8 +201,9 @@ class Mission:
         if t - since > m.no_estimate_timeout_s:
             self._finish_target(t, "aborted", "no plane estimate")
             return True
-        near = leg is not None and leg.pad_distance_m is not None and leg.pad_distance_m < 0.3
-        if near and math.degrees(odom.tilt_rad) > m.max_tilt_near_ground_deg:
+        dist = leg.pad_distance_m if leg is not None else None
+        near = dist is not None and dist < m.near_ground_m
+        if near and odom.tilt_rad > self._max_tilt_rad:
             self._finish_target(t, "aborted", "excessive tilt near the ground")
             return True
         if self._elapsed(t) > m.phase_timeout_s:
@@ -228,6 +214,8 @@ class Mission:
     # ------------------------------------------------------------------ update
     def update(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> Phase:
         """Advance the mission; call at a steady rate with the latest leg output."""
+        if self.s.phase_start_s is None:
+            self.s.phase_start_s = t
         self._track_leg(t, leg)
         handler = getattr(self, f"_phase_{self.s.phase.value}")
         handler(t, odom, leg, dt)
@@ -239,7 +227,7 @@ class Mission:
 
     def _phase_stream(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         self._send(t, self._here(odom), self._slew_yaw(None, odom.yaw_rad, dt))
-        if self._elapsed(t) >= STREAM_BEFORE_OFFBOARD_S:
+        if self._elapsed(t) >= self.m.stream_before_offboard_s:
             self._go(Phase.ARM, t)
 
     def _phase_arm(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
@@ -255,14 +243,15 @@ class Mission:
     def _phase_takeoff(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         x, y = self.s.hold_xy or self._here(odom)[:2]
         self._send(t, (x, y, self._cruise_z()), self._slew_yaw(None, odom.yaw_rad, dt))
-        if abs(odom.position_m[2] - self._cruise_z()) < 0.2:
+        if abs(odom.position_m[2] - self._cruise_z()) < self.m.altitude_tolerance_m:
             self._go(Phase.TRANSIT, t)
 
     def _phase_transit(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         tg = self.targets[self.s.target_index]
         self._send(t, (tg.x_m, tg.y_m, self._cruise_z()), self._slew_yaw(None, odom.yaw_rad, dt))
         off = math.hypot(odom.position_m[0] - tg.x_m, odom.position_m[1] - tg.y_m)
-        if off < ARRIVE_XY_M and float(np.linalg.norm(odom.velocity_mps)) < ARRIVE_SPEED_MPS:
+        slow = float(np.linalg.norm(odom.velocity_mps)) < self.m.arrive_speed_mps
+        if off < self.m.arrive_xy_m and slow:
             self._go(Phase.APPROACH, t)
         elif self._elapsed(t) > self.m.phase_timeout_s:
             self._finish_target(t, "aborted", "transit timed out")
@@ -274,7 +263,7 @@ class Mission:
         tg = self.targets[self.s.target_index]
         yaw = self._slew_yaw(leg.yaw_target_rad if leg else None, odom.yaw_rad, dt)
         self._send(t, (tg.x_m, tg.y_m, self._approach_z(tg)), yaw)
-        if abs(odom.position_m[2] - self._approach_z(tg)) < 0.1:
+        if abs(odom.position_m[2] - self._approach_z(tg)) < self.m.approach_tolerance_m:
             self._go(Phase.ALIGN, t)
         elif self._elapsed(t) > self.m.phase_timeout_s:
             self._finish_target(t, "aborted", "approach timed out")
@@ -285,19 +274,20 @@ class Mission:
         self._send(t, (tg.x_m, tg.y_m, self._approach_z(tg)), yaw)
         if self._checks_near_plane(t, odom, leg):
             return
-        if leg is None or leg.status != "ok" or leg.yaw_target_rad is None:
+        if leg is None or leg.status != LegStatus.OK or leg.yaw_target_rad is None:
             return
         # on a nearly level plane any heading does (the leg controller holds it)
         yaw_err = (
             0.0
-            if leg.slope_deg is not None and leg.slope_deg < LEVEL_ENTER_DEG
+            if leg.slope_rad is not None and leg.slope_rad < self._level_rad
             else abs(wrap_pi(leg.yaw_target_rad - odom.yaw_rad))
         )
         settled = (
             self.s.servo_steady_since is not None
-            and t - self.s.servo_steady_since > self._servo_travel_s / 2 + SERVO_SETTLE_EXTRA_S
+            and t - self.s.servo_steady_since
+            > self._servo_travel_s / 2 + self.m.servo_settle_extra_s
         )
-        if math.degrees(yaw_err) < self.m.align_tolerance_deg and settled:
+        if yaw_err < self._align_tol_rad and settled:
             self.attempt.descent_start_s = t
             self._go(Phase.DESCEND, t)
 
@@ -348,7 +338,8 @@ class Mission:
         if self.s.hold_xy is None:
             self.s.hold_xy = (x, y)
         self._send(t, (*self.s.hold_xy, self._cruise_z()), self._slew_yaw(None, odom.yaw_rad, dt))
-        if abs(odom.position_m[2] - self._cruise_z()) < 0.3 or not self.link.armed:
+        back = abs(odom.position_m[2] - self._cruise_z()) < self.m.climb_back_tolerance_m
+        if back or not self.link.armed:
             self.s.target_index += 1
             self.s.out_of_envelope_since = None
             self.s.last_estimate_s = None

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from qr01.design.linkage import LinkageGeometry, family, forward, inverse, thesis_polyfits
+from qr01.gear.linkage import LinkageGeometry, family, forward, inverse, thesis_polyfits
 
 DEG = 180.0 / math.pi
 

@@ -9,8 +9,9 @@ from typing import Any
 import numpy as np
 
 from qr01.config import VehicleConfig
-from qr01.design import envelope, mass, plots
-from qr01.design.linkage import LinkageGeometry, contact_range, forward, inverse, thesis_polyfits
+from qr01.design import plots
+from qr01.gear import envelope, mass
+from qr01.gear.linkage import LinkageGeometry, contact_range, forward, inverse, thesis_polyfits
 
 SAMPLE_SERVO_DEG = tuple(range(-90, 91, 15))
 

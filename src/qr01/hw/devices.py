@@ -1,7 +1,7 @@
 """Sensor and actuator ports on the Raspberry Pi, and their simulated twins over loopback.
 
-Ports (what ``qr01 fly`` needs): a ToF source with ``poll() -> ToFFrame | None`` and a servo
-sink with ``command(servo_rad)``. Implementations:
+Implementations of the ports :class:`~qr01.ports.ToFSource` (``poll() -> ToFFrame | None``)
+and :class:`~qr01.ports.ServoSink` (``command(servo_rad)``):
 
 - :class:`VL53L5CXSource`: ST's VL53L5CX through Pimoroni's ``vl53l5cx-ctypes`` (the ``[pi]``
   extra), 8x8 at the configured rate, I2C bus and address from ``cfg.tof``;
@@ -11,7 +11,8 @@ sink with ``command(servo_rad)``. Implementations:
 
 Loopback transport (documented in docs/onboard.md): UDP datagrams of one JSON object each on
 127.0.0.1, port ``DEVICES_PORT`` at the server. The client sends ``{"servo_rad": x, ...}``
-(also its first message, so the server learns its address); the server sends
+(also its first message, so the server learns its address) and ``{"attempts": [...]}``, the
+mission's record of each target (outcome, reason, estimates in rad); the server sends
 ``{"tof": {"distance_mm": [...64], "target_status": [...64], "timestamp_s": t}}``.
 """
 
@@ -21,10 +22,10 @@ import json
 import math
 import socket
 import time
-from typing import Any, Protocol
+from typing import Any
 
 from qr01.config import ServoConfig, ToFConfig
-from qr01.perception.frame import ToFFrame
+from qr01.ports import ToFFrame
 
 DEVICES_PORT = 14600
 MAX_DATAGRAM = 8192
@@ -32,18 +33,6 @@ MAX_DATAGRAM = 8192
 
 class HardwareError(RuntimeError):
     """A driver or device is missing; the message says what to install or check."""
-
-
-class ToFSource(Protocol):
-    """Where frames come from."""
-
-    def poll(self) -> ToFFrame | None: ...
-
-
-class ServoSink(Protocol):
-    """Where servo targets go (rad, as on ``/joint_command``)."""
-
-    def command(self, servo_rad: float) -> None: ...
 
 
 # ------------------------------------------------------------------------------ VL53L5CX
@@ -184,7 +173,6 @@ class SimDevices:
         self.n_zones = n_zones
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
-        self.telemetry: dict[str, Any] = {}
         self._send({"hello": True})
 
     def _send(self, obj: dict[str, Any]) -> None:
@@ -217,8 +205,13 @@ class SimDevices:
         )
 
     def command(self, servo_rad: float) -> None:
-        """Send the servo target (and any telemetry the client wants the server to log)."""
-        self._send({"servo_rad": float(servo_rad), **self.telemetry})
+        """Send the servo target (rad)."""
+        self._send({"servo_rad": float(servo_rad)})
+
+    def report(self, attempts: list[dict[str, Any]]) -> None:
+        """Send the mission's record of each target, so that the server's summary.json holds
+        the estimates and refusals next to its physics verdicts."""
+        self._send({"attempts": attempts})
 
     def close(self) -> None:
         self.sock.close()

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qr01.control.flight import quat_from_matrix, quat_to_matrix
+from qr01.geometry import quat_from_matrix, quat_to_matrix, wrap_pi
 
 # v_enu = ENU_FROM_NED @ v_ned; the same matrix maps back (it is its own inverse)
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -36,29 +36,25 @@ def frd_to_flu(v: ArrayLike) -> NDArray[np.float64]:
     return FLU_FROM_FRD @ np.asarray(v, dtype=float)
 
 
-def _matrix(q: NDArray) -> NDArray:
-    return quat_to_matrix(tuple(q / np.linalg.norm(q)))
-
-
 def _quat(r: NDArray) -> NDArray:
     return np.array(quat_from_matrix(r))
 
 
 def quat_ned_frd_to_enu_flu(q: ArrayLike) -> NDArray[np.float64]:
     """Attitude: world(NED)-from-body(FRD) -> world(ENU)-from-body(FLU), (w, x, y, z)."""
-    r = ENU_FROM_NED @ _matrix(np.asarray(q, dtype=float)) @ FLU_FROM_FRD
+    r = ENU_FROM_NED @ quat_to_matrix(np.asarray(q, dtype=float)) @ FLU_FROM_FRD
     return _quat(r)
 
 
 def quat_enu_flu_to_ned_frd(q: ArrayLike) -> NDArray[np.float64]:
     """Attitude: world(ENU)-from-body(FLU) -> world(NED)-from-body(FRD), (w, x, y, z)."""
-    r = ENU_FROM_NED @ _matrix(np.asarray(q, dtype=float)) @ FLU_FROM_FRD
+    r = ENU_FROM_NED @ quat_to_matrix(np.asarray(q, dtype=float)) @ FLU_FROM_FRD
     return _quat(r)
 
 
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
     """Heading: from east counter-clockwise -> from north clockwise (rad), wrapped to [-pi, pi)."""
-    return (0.5 * math.pi - yaw_enu_rad + math.pi) % (2 * math.pi) - math.pi
+    return wrap_pi(0.5 * math.pi - yaw_enu_rad)
 
 
 def yaw_ned_to_enu(yaw_ned_rad: float) -> float:

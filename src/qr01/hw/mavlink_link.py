@@ -37,6 +37,10 @@ PX4_SUB_MODE_AUTO_LOITER = 3
 PX4_SUB_MODE_AUTO_LAND = 6
 # ignore acceleration and yaw rate; position (NaN allowed), velocity and yaw are used
 SETPOINT_TYPE_MASK = 64 | 128 | 256 | 2048
+#: PX4 SITL's offboard API port: ``qr01 fly`` listens there (udpin), the stand-in sends there.
+SITL_OFFBOARD_PORT = 14540
+SERVE_URL = f"udpout:127.0.0.1:{SITL_OFFBOARD_PORT}"
+FLY_URL = f"udpin:127.0.0.1:{SITL_OFFBOARD_PORT}"
 COMPANION_SYSID = 1
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 

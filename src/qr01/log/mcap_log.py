@@ -52,9 +52,11 @@ from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
-from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput
-from qr01.sim.model import PLANE_THICKNESS_M
+from qr01.gear.linkage import LinkageGeometry, leg_segments_body
+from qr01.geometry import quat_from_matrix, quat_from_two_vectors
+from qr01.perception.zones import ZoneGeometry
+from qr01.ports import LegOutput, ToFFrame
+from qr01.world import PLANE_THICKNESS_M
 
 _SEP = "=" * 80
 
@@ -248,22 +250,10 @@ def _quat_wxyz(q: NDArray) -> dict[str, float]:
     return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
 
 
-def quat_from_matrix(r: NDArray) -> NDArray[np.float64]:
-    """(w, x, y, z) of a rotation matrix."""
-    import mujoco
-
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).ravel())
-    return q
-
-
-def quat_z_to(normal: NDArray) -> NDArray[np.float64]:
-    """(w, x, y, z) rotating +z onto ``normal``."""
-    import mujoco
-
-    q = np.zeros(4)
-    mujoco.mju_quatZ2Vec(q, np.asarray(normal, dtype=float))
-    return q
+def quat_z_to(normal: NDArray) -> tuple[float, float, float, float]:
+    """(w, x, y, z) rotating +z onto the unit vector ``normal``."""
+    n = np.asarray(normal, dtype=float)
+    return quat_from_two_vectors((0.0, 0.0, 1.0), (float(n[0]), float(n[1]), float(n[2])))
 
 
 def _color(r: float, g: float, b: float, a: float) -> dict[str, float]:
@@ -518,8 +508,12 @@ class McapRecorder:
         self._t0 = self._t1 = 0.0
 
     # ---------------------------------------------------------------- setup
-    def on_start(self, sim: Any, scenario: Any) -> None:
-        """Open the file, register schemas and channels, write the static topics."""
+    def on_start(self, info: Any) -> None:
+        """Open the file, register schemas and channels, write the static topics.
+
+        ``info`` is a :class:`qr01.sim.run.RunInfo` (or anything with its fields): time,
+        gear, seed, planes and vehicle parts; the simulator itself is never used.
+        """
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
@@ -537,34 +531,29 @@ class McapRecorder:
         self._writer.add_metadata(
             "qr01",
             {
-                "gear": str(sim.gear),
-                "seed": str(scenario.seed),
+                "gear": str(info.gear),
+                "seed": str(info.seed),
                 "planes": json.dumps(
-                    [[p.slope_deg, p.aspect_deg, *p.centre_m] for p in scenario.planes]
+                    [[p.slope_deg, p.aspect_deg, *p.centre_m] for p in info.planes]
                 ),
-                "time": "simulated seconds since the start of the run",
+                "time": "seconds of the run's clock (simulated time, or the vehicle's clock)",
             },
         )
-        self._bind(sim)
-        t = sim.time_s
+        self._bind()
+        t = info.time_s
         self._t0 = t
-        self._static(t, sim, scenario)
+        self._static(t, info)
 
-    def _bind(self, sim: Any) -> None:
-        m, z = sim.model, sim.tof.zones
-        self._sim = sim
+    def _bind(self) -> None:
+        z = ZoneGeometry.from_config(self.cfg.tof)
         self._dirs_tof = np.asarray(z.point_dirs_body) @ np.asarray(z.rotation_body_from_sensor)
         self._tof_pose = (np.asarray(z.origin_body_m), np.asarray(z.rotation_body_from_sensor))
         self._n_side = int(z.zones_per_side)
         self._valid = tuple(self.cfg.tof.valid_status)
-        self._dof = [int(m.joint(j).dofadr[0]) for j in JOINTS]
-        self._qadr = [int(m.joint(j).qposadr[0]) for j in JOINTS]
-        self._base = int(m.body("base").id)
-        self._leg_bodies = [int(m.body(f"leg_{s}").id) for s in ("left", "right")]
-        self._pad_sites = [int(m.site(f"pad_{s}").id) for s in ("left", "right")]
+        self._geometry = LinkageGeometry.from_gear(self.cfg.gear)
         self._pad_half = 0.5 * self.cfg.gear.pad_length_m
 
-    def _static(self, t: float, sim: Any, scenario: Any) -> None:
+    def _static(self, t: float, info: Any) -> None:
         origin, rot = self._tof_pose
         tf = {
             "header": _header(t, BASE),
@@ -576,7 +565,7 @@ class McapRecorder:
         }
         self._write("/tf_static", t, {"transforms": [tf]})
         planes = []
-        for i, p in enumerate(scenario.planes, start=1):
+        for i, p in enumerate(info.planes, start=1):
             r = p.rotation
             centre = np.asarray(p.centre_m) - r[:, 2] * PLANE_THICKNESS_M / 2.0
             planes.append(
@@ -592,36 +581,20 @@ class McapRecorder:
                 )
             )
         self._write("/world/planes", t, {"markers": planes})
-        m = sim.model
-        body = m.geom("body")
         parts = [
             _marker(
                 t,
                 BASE,
-                "body",
-                0,
-                1,
+                str(part["name"]).rstrip("0123456789"),
+                i,
+                1 if part["shape"] == "box" else 3,
                 frame_locked=True,
-                pose={"position": _vec(body.pos), "orientation": {"w": 1.0}},
-                scale=_vec(2.0 * body.size),
-                color=_color(0.25, 0.25, 0.3, 1.0),
+                pose={"position": _vec(part["pos"]), "orientation": {"w": 1.0}},
+                scale=_vec(part["size"]),
+                color=_color(*(float(c) for c in part["rgba"])),
             )
+            for i, part in enumerate(info.vehicle_parts)
         ]
-        for i in range(1, 5):
-            g = m.geom(f"prop{i}")
-            parts.append(
-                _marker(
-                    t,
-                    BASE,
-                    "props",
-                    i,
-                    3,
-                    frame_locked=True,
-                    pose={"position": _vec(g.pos), "orientation": {"w": 1.0}},
-                    scale=_vec((2 * g.size[0], 2 * g.size[0], 2 * g.size[1])),
-                    color=_color(*(float(c) for c in g.rgba)),
-                )
-            )
         self._write("/vehicle/body", t, {"markers": parts})
 
     # ---------------------------------------------------------------- per frame
@@ -691,8 +664,13 @@ class McapRecorder:
         )
 
     # ---------------------------------------------------------------- per record
-    def on_record(self, t: float, sim: Any, odom: Any, mission: Any, leg: Any) -> None:
-        """Odometry, TF, servo state, mission phase and the legs, at 25 Hz."""
+    def on_record(self, t: float, odom: Any, node: Any, leg: Any, extra: Any) -> None:
+        """Odometry, TF, servo state, mission phase and the legs, at the mission rate.
+
+        ``extra`` may hold the true ``servo_actual``, ``leg_left`` and ``leg_right`` (rad)
+        and the clipped ``servo_target``; without them (a real vehicle) the commanded servo
+        angle stands in and the leg angles are NaN.
+        """
         p, q = odom.position_m, odom.quat_wxyz
         rot = odom.rotation
         pose = {"position": _vec(p), "orientation": _quat_wxyz(q)}
@@ -717,30 +695,35 @@ class McapRecorder:
             "transform": {"translation": pose["position"], "rotation": pose["orientation"]},
         }
         self._write("/tf", t, {"transforms": [tf]})
-        d = sim.data
-        pos = [float(d.qpos[a]) for a in self._qadr]
-        vel = [float(d.qvel[a]) for a in self._dof]
+        command = leg.servo_target_rad if leg is not None else 0.0
+        target = float(extra.get("servo_target", command))
+        servo = float(extra.get("servo_actual", target))
+        pos = [
+            servo,
+            float(extra.get("leg_left", math.nan)),
+            float(extra.get("leg_right", math.nan)),
+        ]
         self._write(
             "/servo_state",
             t,
             {
                 "header": _header(t, BASE),
                 "name": [*JOINTS, "servo_target"],
-                "position": [*pos, float(sim.servo_target_rad)],
-                "velocity": [*vel, math.nan],
+                "position": [*pos, target],
+                "velocity": [math.nan] * 4,
                 "effort": [],
             },
         )
-        self._write("/mission/phase", t, {"data": str(mission.phase)})
-        self._write("/vehicle/legs", t, self._legs(t, d))
+        self._write("/mission/phase", t, {"data": str(node.mission.phase)})
+        self._write("/vehicle/legs", t, self._legs(t, servo))
 
-    def _legs(self, t: float, d: Any) -> dict[str, Any]:
-        xb, rb = d.xpos[self._base], d.xmat[self._base].reshape(3, 3)
+    def _legs(self, t: float, servo_rad: float) -> dict[str, Any]:
+        """Both legs from the gear's forward kinematics at ``servo_rad``, body FLU: pivot to
+        pad centre, then the pad as a segment across the gear plane (along body x)."""
+        seg = leg_segments_body(self._geometry, self.cfg.gear.servo_axis_body_m, servo_rad)
+        along = np.array([self._pad_half, 0.0, 0.0])
         pts = []
-        for body, site in zip(self._leg_bodies, self._pad_sites, strict=True):
-            pivot = rb.T @ (d.xpos[body] - xb)
-            pad = rb.T @ (d.site_xpos[site] - xb)
-            along = rb.T @ d.xmat[body].reshape(3, 3)[:, 0] * self._pad_half
+        for pivot, pad in zip(seg.pivots, seg.pads, strict=True):
             pts += [_vec(pivot), _vec(pad), _vec(pad - along), _vec(pad + along)]
         return _marker(
             t,

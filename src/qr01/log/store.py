@@ -9,8 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 
 def _atomic(path: Path, write) -> Path:
@@ -22,12 +20,17 @@ def _atomic(path: Path, write) -> Path:
 
 def write_series(series: dict[str, np.ndarray], path: Path) -> Path:
     """Write equal-length columns to a Parquet file (atomically)."""
+    import pyarrow as pa  # here, not at import: the Pi's `qr01 fly --help` stays light
+    import pyarrow.parquet as pq
+
     table = pa.table({k: pa.array(np.asarray(v)) for k, v in series.items()})
     return _atomic(path, lambda p: pq.write_table(table, p))
 
 
 def read_series(path: Path) -> dict[str, np.ndarray]:
     """Read a Parquet time series back into numpy columns."""
+    import pyarrow.parquet as pq
+
     table = pq.read_table(path)
     return {name: table.column(name).to_numpy() for name in table.column_names}
 

@@ -26,12 +26,10 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
+from qr01.ports import _DEFAULT_ZONES, NO_TARGET_STATUS, ToFFrame
 
 __all__ = [
     "NO_TARGET_STATUS",
@@ -40,160 +38,9 @@ __all__ = [
     "load_frame_json",
 ]
 
-#: Status the ULD reports for a zone with no target; used to fill frames that are invalid.
-NO_TARGET_STATUS = 255
-
-_DEFAULT_ZONES = 64
-
 
 class FrameFormatError(ValueError):
     """A frame file (JSON) that is not a well-formed frame; the message says what is wrong."""
-
-
-@dataclass(frozen=True, eq=False)
-class ToFFrame:
-    """One multizone ranging frame in driver order.
-
-    Attributes
-    ----------
-    distance_mm : ndarray of float64, shape (n_zones,)
-        Reported distance per zone (mm), driver order (row-major, see module docstring).
-        Float so that a missing value can be NaN; the driver itself gives integers.
-    target_status : ndarray of uint8, shape (n_zones,)
-        ULD target status per zone (5 = valid, 9 = valid with large pulse, 255 = no target).
-    timestamp_s : float
-        Time of the frame (s), any clock the caller uses consistently.
-    reason : str or None
-        None for a well-formed frame; otherwise why the input could not be used. A frame with a
-        reason has NaN distances and status 255 everywhere.
-    """
-
-    distance_mm: NDArray[np.float64]
-    target_status: NDArray[np.uint8]
-    timestamp_s: float = 0.0
-    reason: str | None = None
-
-    @property
-    def n_zones(self) -> int:
-        """Number of zones (64 in 8x8 mode)."""
-        return int(self.distance_mm.shape[0])
-
-    @property
-    def ok(self) -> bool:
-        """True if the frame is well-formed (its zones may still all be invalid)."""
-        return self.reason is None
-
-    @classmethod
-    def invalid(
-        cls, reason: str, timestamp_s: float = 0.0, n_zones: int = _DEFAULT_ZONES
-    ) -> ToFFrame:
-        """A frame that carries only a reason: every zone NaN with status 255."""
-        return cls(
-            distance_mm=_readonly(np.full(n_zones, np.nan)),
-            target_status=_readonly(np.full(n_zones, NO_TARGET_STATUS, dtype=np.uint8)),
-            timestamp_s=_safe_time(timestamp_s),
-            reason=reason,
-        )
-
-    @classmethod
-    def from_arrays(
-        cls,
-        distance_mm: Any,
-        target_status: Any,
-        timestamp_s: Any = 0.0,
-        *,
-        n_zones: int = _DEFAULT_ZONES,
-    ) -> ToFFrame:
-        """Build a frame from driver-like arrays; never raises.
-
-        Parameters
-        ----------
-        distance_mm : array_like, shape (n_zones,)
-            Distances (mm) in driver order: a list, numpy array or ctypes array.
-        target_status : array_like, shape (n_zones,)
-            ULD status codes; values outside 0..255 or not integral become 255.
-        timestamp_s : float
-            Frame time (s); a non-finite or non-numeric value becomes 0.0.
-        n_zones : int
-            Expected zone count (64 for 8x8, 16 for 4x4).
-
-        Returns
-        -------
-        ToFFrame
-            ``reason`` is None if both arrays were usable, else a short explanation.
-        """
-        t = _safe_time(timestamp_s)
-        dist, why = _as_vector(distance_mm, "distance_mm", n_zones)
-        if why is not None:
-            return cls.invalid(why, t, n_zones)
-        fast = _as_uint8(target_status, n_zones)
-        if fast is not None:  # the driver's own type: nothing to check
-            return cls(_readonly(dist), _readonly(fast), t, None)
-        stat, why = _as_vector(target_status, "target_status", n_zones)
-        if why is not None:
-            return cls.invalid(why, t, n_zones)
-        # A status that is not an integer in 0..255 cannot be a ULD code: treat as no target.
-        good = np.isfinite(stat) & (stat >= 0) & (stat <= 255) & (stat == np.round(stat))
-        status = np.where(good, stat, NO_TARGET_STATUS).astype(np.uint8)
-        return cls(_readonly(dist), _readonly(status), t, None)
-
-    @classmethod
-    def from_driver(cls, data: Any, timestamp_s: float = 0.0) -> ToFFrame:
-        """From the object ``vl53l5cx-ctypes``' ``get_data()`` returns; never raises.
-
-        Uses its ``distance_mm`` and ``target_status`` (first 64 entries: one target per zone).
-        """
-        try:
-            dist = np.asarray(data.distance_mm, dtype=float).reshape(-1)[:_DEFAULT_ZONES]
-            stat = np.asarray(data.target_status, dtype=float).reshape(-1)[:_DEFAULT_ZONES]
-        except Exception as err:  # a driver glitch must not stop the loop
-            return cls.invalid(f"driver data unusable: {type(err).__name__}", timestamp_s)
-        return cls.from_arrays(dist, stat, timestamp_s)
-
-    def to_json_dict(self) -> dict[str, Any]:
-        """The frame as the JSON object :func:`load_frame_json` reads (NaN written as null)."""
-        return {
-            "distance_mm": [None if math.isnan(v) else float(v) for v in self.distance_mm],
-            "target_status": [int(s) for s in self.target_status],
-            "timestamp_s": self.timestamp_s,
-        }
-
-
-def _readonly(a: NDArray) -> NDArray:
-    a.setflags(write=False)
-    return a
-
-
-def _safe_time(t: Any) -> float:
-    try:
-        v = float(t)
-    except (TypeError, ValueError):
-        return 0.0
-    return v if math.isfinite(v) else 0.0
-
-
-def _as_uint8(x: Any, n: int) -> NDArray[np.uint8] | None:
-    """A copy of ``x`` if it already is a uint8 vector of length n (numpy or ctypes), else None."""
-    try:
-        a = np.asarray(x) if not isinstance(x, list | tuple) else None
-    except Exception:  # an object numpy cannot look at: the slow path reports it
-        return None
-    if a is None or a.dtype != np.uint8 or a.shape != (n,):
-        return None
-    return a.copy()
-
-
-def _as_vector(x: Any, name: str, n: int) -> tuple[NDArray[np.float64], str | None]:
-    """``x`` as a float vector of length n, or a reason why it is not one."""
-    try:
-        a = np.array(x, dtype=float)
-    except (TypeError, ValueError, OverflowError) as err:
-        return np.empty(0), f"{name} is not numeric ({type(err).__name__})"
-    if a.ndim != 1:
-        return np.empty(0), f"{name} has shape {a.shape}, expected ({n},)"
-    if a.shape[0] != n:
-        return np.empty(0), f"{name} has {a.shape[0]} values, expected {n}"
-    return a, None
 
 
 # ---------------------------------------------------------------- strict JSON (CLI)

@@ -36,11 +36,12 @@ follow by the chain rule, with analytic gradients (:func:`_angles_with_cov`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from qr01.ports import PlaneEstimate
 
 __all__ = [
     "MIN_ROBUST_POINTS",
@@ -61,150 +62,8 @@ DEFAULT_THRESHOLD_FLOOR_M = 0.003
 _COLLINEAR_RATIO = 1e-6
 #: Below this slope (rad) the aspect is undefined and reported as 0.
 _LEVEL_RAD = 1e-9
-_NAN3 = np.full(3, np.nan)
-_NAN3.setflags(write=False)
 _UP = np.array([0.0, 0.0, 1.0])
 _UP.setflags(write=False)
-
-
-@dataclass(frozen=True, eq=False)
-class PlaneEstimate:
-    """A landing-plane estimate in body FLU, or "no estimate" with a reason.
-
-    All angles are degrees; lengths m. When ``valid`` is False the floats are NaN, the vectors
-    NaN and ``reason`` says why; the counts and masks are still filled.
-
-    Attributes
-    ----------
-    valid : bool
-    reason : str or None
-        None when valid.
-    normal : ndarray, shape (3,)
-        Unit normal (body frame), pointing from the plane toward the sensor.
-    point : ndarray, shape (3,)
-        A point of the plane: the centroid of the points used (body frame, m).
-    distance_m : float
-        Perpendicular distance from the sensor origin to the plane (m), > 0.
-    slope_deg : float
-        Angle between the normal and "up": body +z, or world up when an attitude was given.
-    aspect_deg : float
-        Downhill direction in the body frame, from +x toward +y, in [0, 360); 0 for a level
-        plane.
-    sigma_deg, tau_deg : float
-        The thesis's orientation and inclination (eq 49-50), sigma = atan2(a, b) and
-        tau = -atan2(b, -c), from the normal (a, b, c) pointing *away* from the sensor (the
-        thesis's sign: level ground gives tau = 0), in the body frame; sigma is 0 for a level
-        plane, where eq 49 is undefined.
-    rms_m : float
-        RMS perpendicular residual of the points used (m).
-    noise_m : float
-        Estimated perpendicular noise sigma, sqrt(sum r^2 / (N - 3)) (m); 0 when N = 3.
-    n_valid : int
-        Points offered to the fit (valid, unshadowed zones).
-    n_inliers : int
-        Points the final least-squares step used (= n_valid for the SVD method).
-    normal_cov : ndarray, shape (3, 3)
-        First-order covariance of the normal (SPEC 9).
-    slope_aspect_cov_deg2 : ndarray, shape (2, 2)
-        First-order covariance of (slope, aspect) (deg^2).
-    slope_std_deg, aspect_std_deg : float
-        Their 1-sigma (deg); the aspect's is capped at 180 deg (undefined near level).
-    inliers : ndarray of bool, shape (N,) or (n_zones,)
-        Points used by the final fit: per input point for the fit functions, per zone (driver
-        order) from :func:`qr01.perception.estimate.estimate_plane`.
-    zone_reasons : ndarray of uint8, shape (n_zones,) or None
-        :class:`~qr01.perception.validity.ZoneReason` per zone (estimate_plane only).
-    method : str
-        ``"svd"`` or ``"robust"``.
-    """
-
-    valid: bool
-    reason: str | None
-    normal: NDArray[np.float64]
-    point: NDArray[np.float64]
-    distance_m: float
-    slope_deg: float
-    aspect_deg: float
-    sigma_deg: float
-    tau_deg: float
-    rms_m: float
-    noise_m: float
-    n_valid: int
-    n_inliers: int
-    normal_cov: NDArray[np.float64]
-    slope_aspect_cov_deg2: NDArray[np.float64]
-    slope_std_deg: float
-    aspect_std_deg: float
-    inliers: NDArray[np.bool_]
-    zone_reasons: NDArray[np.uint8] | None = None
-    method: str = "svd"
-
-    @classmethod
-    def no_estimate(
-        cls,
-        reason: str,
-        *,
-        n_valid: int = 0,
-        inliers: NDArray[np.bool_] | None = None,
-        zone_reasons: NDArray[np.uint8] | None = None,
-        method: str = "svd",
-    ) -> PlaneEstimate:
-        """A "no estimate" result carrying ``reason``."""
-        nan = math.nan
-        return cls(
-            valid=False,
-            reason=reason,
-            normal=_NAN3,
-            point=_NAN3,
-            distance_m=nan,
-            slope_deg=nan,
-            aspect_deg=nan,
-            sigma_deg=nan,
-            tau_deg=nan,
-            rms_m=nan,
-            noise_m=nan,
-            n_valid=int(n_valid),
-            n_inliers=0,
-            normal_cov=np.full((3, 3), nan),
-            slope_aspect_cov_deg2=np.full((2, 2), nan),
-            slope_std_deg=nan,
-            aspect_std_deg=nan,
-            inliers=np.zeros(0, bool) if inliers is None else inliers,
-            zone_reasons=zone_reasons,
-            method=method,
-        )
-
-    def to_json_dict(self) -> dict[str, object]:
-        """JSON-ready summary (NaN as None): the keys ``qr01 perceive --json`` prints."""
-
-        def num(v: float) -> float | None:
-            return None if not math.isfinite(v) else float(v) + 0.0  # + 0.0: no "-0.0"
-
-        def vec(v: NDArray) -> list[float | None] | None:
-            return None if not np.all(np.isfinite(v)) else [float(x) + 0.0 for x in v]
-
-        out: dict[str, object] = {"valid": self.valid}
-        if not self.valid:
-            out["reason"] = self.reason
-        out.update(
-            {
-                "slope_deg": num(self.slope_deg),
-                "aspect_deg": num(self.aspect_deg),
-                "distance_m": num(self.distance_m),
-                "normal": vec(self.normal),
-                "point_m": vec(self.point),
-                "n_valid": self.n_valid,
-                "n_inliers": self.n_inliers,
-                "rms_m": num(self.rms_m),
-                "noise_m": num(self.noise_m),
-                "slope_std_deg": num(self.slope_std_deg),
-                "aspect_std_deg": num(self.aspect_std_deg),
-                "sigma_deg": num(self.sigma_deg),
-                "tau_deg": num(self.tau_deg),
-                "method": self.method,
-            }
-        )
-        return out
 
 
 # ---------------------------------------------------------------- angles
@@ -357,7 +216,6 @@ def _finalise(
     noise2 = ss / (m - 3) if m > 3 else 0.0
     w = noise2 / np.maximum(s[:2] ** 2, 1e-300)  # sigma^2 / S_k^2 (SPEC 9)
     slope, aspect, sa_cov = _angles_with_cov(n, vt, w, up)
-    sa_cov = sa_cov * _DEG2
     a, b, c = (-n).tolist()  # thesis's normal points away from the sensor (class doc)
     return PlaneEstimate(
         valid=True,
@@ -365,25 +223,22 @@ def _finalise(
         normal=n,
         point=centroid,
         distance_m=dist,
-        slope_deg=math.degrees(slope),
-        aspect_deg=math.degrees(aspect),
-        sigma_deg=0.0 if slope < _LEVEL_RAD else math.degrees(math.atan2(a, b)),
-        tau_deg=math.degrees(-math.atan2(b, -c)),
+        slope_rad=slope,
+        aspect_rad=aspect,
+        sigma_rad=0.0 if slope < _LEVEL_RAD else math.atan2(a, b),
+        tau_rad=-math.atan2(b, -c),
         rms_m=math.sqrt(ss / m),
         noise_m=math.sqrt(noise2),
         n_valid=k,
         n_inliers=m,
         normal_cov=(vt[:2].T * w) @ vt[:2],
-        slope_aspect_cov_deg2=sa_cov,
-        slope_std_deg=math.sqrt(max(float(sa_cov[0, 0]), 0.0)),
-        aspect_std_deg=min(math.sqrt(max(float(sa_cov[1, 1]), 0.0)), 180.0),
+        slope_aspect_cov_rad2=sa_cov,
+        slope_std_rad=math.sqrt(max(float(sa_cov[0, 0]), 0.0)),
+        aspect_std_rad=min(math.sqrt(max(float(sa_cov[1, 1]), 0.0)), math.pi),
         inliers=inliers_out,
         zone_reasons=zone_reasons,
         method=method,
     )
-
-
-_DEG2 = math.degrees(1.0) ** 2
 
 
 def _prepare(

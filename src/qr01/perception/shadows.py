@@ -7,7 +7,7 @@ with the gear's solids, for the actual geometry in the config:
 
 - each leg is a capsule of radius ``gear.leg_radius_m`` from its pivot to its pad centre;
 - each pad is a solid cylinder along body x, of length ``gear.pad_length_m`` and radius
-  ``gear.pad_radius_m``, centred on the pad point of :func:`qr01.design.linkage.forward`.
+  ``gear.pad_radius_m``, centred on the pad point of :func:`qr01.gear.linkage.forward`.
 
 A zone is shadowed if any of its sample rays hits any solid before ``tof.max_range_m``. The
 samples are a k x k grid over the zone's square footprint in projected angle, edges included
@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from qr01.design.linkage import LinkageGeometry, leg_segments_body
+from qr01.gear.linkage import LinkageGeometry, leg_segments_body
 from qr01.perception.zones import ZoneGeometry
 
 if TYPE_CHECKING:

@@ -26,13 +26,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
-from qr01.design.linkage import LinkageGeometry, forward
-from qr01.design.mass import body_mass_properties, composite
-from qr01.sim.world import Plane, Scenario
+from qr01.gear.linkage import LinkageGeometry, forward
+from qr01.gear.mass import body_mass_properties, composite
+from qr01.geometry import GRAVITY_MPS2, quat_from_matrix
+from qr01.world import PLANE_THICKNESS_M, Plane, Scenario
 
 GearMode = Literal["linkage", "kinematic"]
-GRAVITY = 9.81
-PLANE_THICKNESS_M = 0.04
 PROP_HALF_THICKNESS_M = 0.004
 PROP_HEIGHT_M = 0.02  # prop disc above the rotor site
 RAY_GEOMGROUP = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
@@ -41,12 +40,6 @@ LEGS = ("left", "right")
 
 def _v(x: NDArray | tuple[float, ...] | list[float]) -> str:
     return " ".join(f"{float(c):.9g}" for c in np.ravel(x))
-
-
-def _quat_from_matrix(r: NDArray) -> NDArray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(r, dtype=float).ravel())
-    return q
 
 
 def _inertial_xml(com: NDArray, mass: float, inertia: NDArray) -> str:
@@ -213,7 +206,7 @@ def _plane_xml(i: int, plane: Plane, friction: float) -> str:
     size = (plane.size_m[0] / 2.0, plane.size_m[1] / 2.0, PLANE_THICKNESS_M / 2.0)
     return (
         f'<geom name="plane{i}" class="world" type="box" pos="{_v(pos)}" '
-        f'quat="{_v(_quat_from_matrix(rot))}" size="{_v(size)}" friction="{friction} 0.005 0.0001" '
+        f'quat="{_v(quat_from_matrix(rot))}" size="{_v(size)}" friction="{friction} 0.005 0.0001" '
         'material="slope"/>'
     )
 
@@ -238,7 +231,7 @@ def scene_xml(cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None = No
         )
     return f"""<mujoco model="qr01_{gear}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{sim.timestep_s}" integrator="implicitfast" gravity="0 0 {-GRAVITY}"
+  <option timestep="{sim.timestep_s}" integrator="implicitfast" gravity="0 0 {-GRAVITY_MPS2}"
     iterations="50" cone="elliptic" impratio="10" noslip_iterations="2">
     <flag multiccd="enable"/>
   </option>
@@ -299,7 +292,7 @@ def gear_state(geom: LinkageGeometry, servo_rad: float) -> GearState:
 
 def hover_thrust_n(model: mujoco.MjModel) -> float:
     """Thrust per rotor that balances the vehicle's weight (N)."""
-    return float(np.sum(model.body_mass) * GRAVITY / 4.0)
+    return float(np.sum(model.body_mass) * GRAVITY_MPS2 / 4.0)
 
 
 HOVER_HEIGHT_M = 1.0

@@ -15,12 +15,12 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.control.flight import Airframe
-from qr01.design.linkage import LinkageGeometry, forward, forward_scalar
+from qr01.gear.linkage import LinkageGeometry, forward, forward_scalar
 from qr01.perception.frame import ToFFrame
 from qr01.ports import Odometry
 from qr01.sim.model import GearMode, build, gear_state
 from qr01.sim.tof import ToFSimulator
-from qr01.sim.world import Scenario
+from qr01.world import Scenario
 
 
 @dataclass(frozen=True)
@@ -63,6 +63,10 @@ class Simulator:
         self._bind_names()
         self.rng = np.random.default_rng(scenario.seed)
         self.tof = ToFSimulator(self.model, cfg, self._base_id, self.rng, scenario.tof_noise)
+        # the ToF samples on control ticks: its period in physics steps, a whole number of ticks
+        self.control_steps = max(1, round(1.0 / cfg.autopilot.control_hz / self.timestep_s))
+        tick_s = self.control_steps * self.timestep_s
+        self._tof_every_steps = self.control_steps * max(1, round(1.0 / cfg.tof.rate_hz / tick_s))
         self.reset()
 
     # ------------------------------------------------------------------ names
@@ -152,6 +156,8 @@ class Simulator:
         self._apply_servo()
         mujoco.mj_forward(m, d)
         self.tof.reset()
+        self._steps = 0
+        self._next_tof_step = 0
 
     def _act_index(self, actuator_ids: NDArray) -> NDArray:
         return self.model.actuator_actadr[actuator_ids]
@@ -220,6 +226,7 @@ class Simulator:
         self._apply_rotors()
         self._apply_wind(dt)
         mujoco.mj_step(self.model, self.data, nstep=n)
+        self._steps += n
 
     # ------------------------------------------------------------------ outputs
     @property
@@ -254,6 +261,59 @@ class Simulator:
     def read_tof(self) -> ToFFrame:
         """Cast the 64 zones now and return a frame shaped like the real driver's."""
         return self.tof.read(self.data)
+
+    # ------------------------------------------------------------------ ports
+    def poll(self) -> ToFFrame | None:
+        """:class:`~qr01.ports.ToFSource`: a frame when the sensor's period has passed (at
+        ``tof.rate_hz``, rounded to whole control ticks), else None."""
+        if self._steps < self._next_tof_step:
+            return None
+        self._next_tof_step += self._tof_every_steps
+        return self.read_tof()
+
+    def command(self, servo_rad: float) -> None:
+        """:class:`~qr01.ports.ServoSink`: the servo target (rad)."""
+        self.set_servo_target(servo_rad)
+
+    def truth(self) -> dict[str, float]:
+        """What only the simulator knows, for the time series and logs (rad, N)."""
+        left, right = self.leg_angles_rad
+        return {
+            "servo_target": self.servo_target_rad,
+            "servo_actual": self.servo_angle_rad,
+            "leg_left": left,
+            "leg_right": right,
+            "thrust_n": float(sum(self.rotor_thrusts_n)),
+        }
+
+    def vehicle_parts(self) -> list[dict[str, object]]:
+        """The body box and the propeller discs as the model has them, for log markers:
+        ``name``, ``shape`` ("box" or "cylinder"), ``pos`` (body FLU, m), ``size`` (full
+        extents, m) and ``rgba``."""
+        m = self.model
+        body = m.geom("body")
+        parts: list[dict[str, object]] = [
+            {
+                "name": "body",
+                "shape": "box",
+                "pos": body.pos.tolist(),
+                "size": (2.0 * body.size).tolist(),
+                "rgba": body.rgba.tolist(),
+            }
+        ]
+        for i in range(1, 5):
+            g = m.geom(f"prop{i}")
+            r, h = float(g.size[0]), float(g.size[1])
+            parts.append(
+                {
+                    "name": f"prop{i}",
+                    "shape": "cylinder",
+                    "pos": g.pos.tolist(),
+                    "size": [2 * r, 2 * r, 2 * h],
+                    "rgba": g.rgba.tolist(),
+                }
+            )
+        return parts
 
     @property
     def servo_angle_rad(self) -> float:

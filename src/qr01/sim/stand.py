@@ -8,16 +8,15 @@ what.
 
 from __future__ import annotations
 
-import argparse
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from qr01.config import VehicleConfig
-from qr01.design.linkage import LinkageGeometry, inverse
+from qr01.gear.linkage import LinkageGeometry, inverse
 from qr01.sim.simulator import Simulator
-from qr01.sim.world import Plane, Scenario, ScenarioError
+from qr01.world import Plane, Scenario
 
 RELEASE_GAP_M = 0.003
 TIPPED_TILT_DEG = 30.0
@@ -111,55 +110,3 @@ def run_stand(
         crash_contacts=tuple(sorted(crashed)),
         linkage_violation_max_m=violation,
     )
-
-
-# ------------------------------------------------------------------------------- CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``qr01 stand``."""
-    parser.add_argument("--slope-deg", type=float, required=True, help="plane slope (deg)")
-    parser.add_argument(
-        "--aspect-deg",
-        type=float,
-        default=0.0,
-        help="downhill direction, world x toward y [deg] (default 0)",
-    )
-    parser.add_argument(
-        "--gear",
-        choices=("linkage", "kinematic"),
-        default=None,
-        help="gear fidelity (default: the config's sim.gear)",
-    )
-    parser.add_argument("--duration-s", type=float, default=3.0, help="rest time [s]")
-
-
-def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
-    """``qr01 stand``: print the outcome; exit 0 if it stands, 1 if not, 2 on bad input."""
-    from qr01.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, console, dump_json
-
-    try:
-        res = run_stand(cfg, args.slope_deg, args.aspect_deg, args.gear, args.duration_s)
-    except ScenarioError as err:
-        console.print(f"[red]error:[/red] {err}")
-        return EXIT_BAD_INPUT
-    if args.json:
-        dump_json(asdict(res))
-    else:
-        from rich.table import Table
-
-        t = Table(title=f"stand on {res.slope_deg:.1f} deg, aspect {res.aspect_deg:.0f} deg")
-        t.add_column("quantity")
-        t.add_column("value", justify="right")
-        t.add_row("gear", res.gear)
-        clamp_note = " (clamped)" if res.servo_clamped else ""
-        t.add_row("servo (deg)", f"{res.servo_deg:.2f}{clamp_note}")
-        t.add_row("pads in contact", f"{res.pads_in_contact[0]} / {res.pads_in_contact[1]}")
-        t.add_row("tilt (deg)", f"{res.tilt_deg:.2f}")
-        t.add_row("slide (mm)", f"{res.slide_m * 1e3:.1f}")
-        t.add_row("tipped", str(res.tipped))
-        from rich.console import Console
-
-        Console().print(t)
-    stands = all(res.pads_in_contact) and not res.tipped
-    return EXIT_OK if stands else EXIT_FAILED

@@ -9,37 +9,16 @@ or run under ``xvfb-run``. On macOS the viewer needs ``mjpython`` instead of ``p
 
 from __future__ import annotations
 
-import argparse
 import copy
 import os
 import time
 from typing import Any
-
-import numpy as np
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
 from qr01.ports import LegOutput
 
 MAX_FRAME_GAP_S = 0.5  # when the viewer cannot keep up, still show a frame this often
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``qr01 view``."""
-    from qr01.sim.mission_cli import add_scenario_arguments
-
-    add_scenario_arguments(parser)
-    parser.add_argument(
-        "--speed",
-        type=float,
-        default=1.0,
-        help="simulated seconds per wall second (default 1: real time)",
-    )
-    parser.add_argument(
-        "--keep-open",
-        action="store_true",
-        help="keep the window open after the mission until it is closed",
-    )
 
 
 class ViewerError(RuntimeError):
@@ -82,7 +61,7 @@ class ViewerFollower:
         self._leg: LegOutput | None = None
         self.handle: Any = None
 
-    def on_start(self, sim: Any, scenario: Any) -> None:
+    def on_start(self, info: Any) -> None:
         """Open the viewer on a copy of the model, camera tracking the vehicle."""
         import mujoco
 
@@ -90,8 +69,9 @@ class ViewerFollower:
             import mujoco.viewer
 
             self._launch = mujoco.viewer.launch_passive
+        sim = info.sim
         self._sim, self._zones = sim, sim.tof.zones
-        self._n_planes = len(scenario.planes)
+        self._n_planes = len(info.planes)
         self.model = copy.copy(sim.model)
         self.data = mujoco.MjData(self.model)
         self.data.qpos[:] = sim.data.qpos
@@ -115,11 +95,11 @@ class ViewerFollower:
         """Keep the latest frame and controller output for the scene aids."""
         self._frame, self._leg = frame, leg
 
-    def on_record(self, t: float, sim: Any, odom: Any, mission: Any, leg: Any) -> None:
+    def on_record(self, t: float, odom: Any, node: Any, leg: Any, extra: Any) -> None:
         """Copy the state into the viewer, draw the aids, keep pace; stop if it was closed."""
         import mujoco
 
-        from qr01.log.render import LEGEND, decorate_tof, plane_disc, status_lines, zone_points
+        from qr01.sim.render import LEGEND, decorate_tof, plane_disc, status_lines, zone_points
 
         h = self.handle
         if h is None:
@@ -144,10 +124,15 @@ class ViewerFollower:
                 self.cfg.tof.valid_status,
             )
         text = status_lines(
-            t, str(mission.phase), mission.s.target_index, self._n_planes, self._leg, points
+            t,
+            str(node.mission.phase),
+            node.mission.s.target_index,
+            self._n_planes,
+            self._leg,
+            points,
         )
         with h.lock():
-            self.data.qpos[:] = sim.data.qpos
+            self.data.qpos[:] = self._sim.data.qpos
             self.data.time = t
             mujoco.mj_forward(self.model, self.data)
             h.user_scn.ngeom = 0
@@ -176,44 +161,3 @@ class ViewerFollower:
         except KeyboardInterrupt:
             pass
         h.close()
-
-
-def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
-    """``qr01 view``: exit 0 if every landing went right, 1 if not, 2 without a display or on
-    bad input, 130 if the window was closed or the run interrupted."""
-    from rich.console import Console
-
-    from qr01.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, console, dump_json
-    from qr01.sim.mission_cli import results_table, scenario_from_args
-    from qr01.sim.mission_run import run_mission
-    from qr01.sim.world import ScenarioError
-
-    if not display_available():
-        console.print(
-            "[red]error:[/red] qr01 view needs a display, and neither DISPLAY nor "
-            "WAYLAND_DISPLAY is set. On a headless machine record a video instead "
-            "(qr01 simulate --video) or run the viewer under xvfb-run."
-        )
-        return EXIT_BAD_INPUT
-    if not np.isfinite(args.speed) or args.speed <= 0:
-        console.print(f"[red]error:[/red] --speed must be > 0, got {args.speed}")
-        return EXIT_BAD_INPUT
-    try:
-        scenario = scenario_from_args(args)
-    except ScenarioError as err:
-        console.print(f"[red]error:[/red] {err}")
-        return EXIT_BAD_INPUT
-    follower = ViewerFollower(cfg, args.speed, args.keep_open)
-    budget = 60.0 + 90.0 * len(scenario.planes)
-    try:
-        result = run_mission(cfg, scenario, args.gear, max_time_s=budget, observers=[follower])
-    except ViewerError as err:
-        console.print(f"[red]error:[/red] {err}")
-        return EXIT_BAD_INPUT
-    if args.json:
-        dump_json(result.summary())
-    else:
-        Console().print(results_table(result))
-    if result.interrupted:
-        return 130
-    return EXIT_OK if result.success else EXIT_FAILED

@@ -22,6 +22,7 @@ import math
 import sys
 from typing import TYPE_CHECKING, Any
 
+from qr01.cli.common import EXIT_BAD_INPUT, EXIT_OK
 from qr01.perception.estimate import estimate_plane
 from qr01.perception.frame import FrameFormatError, load_frame_json
 from qr01.perception.validity import ZoneReason
@@ -29,12 +30,10 @@ from qr01.perception.zones import ZoneGeometry
 
 if TYPE_CHECKING:
     from qr01.config.schema import VehicleConfig
-    from qr01.perception.plane import PlaneEstimate
+    from qr01.ports import PlaneEstimate
 
 __all__ = ["add_arguments", "run"]
 
-EXIT_OK = 0
-EXIT_USAGE = 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _error(msg: str) -> int:
     print(f"qr01 perceive: error: {msg}", file=sys.stderr)
-    return EXIT_USAGE
+    return EXIT_BAD_INPUT
 
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:

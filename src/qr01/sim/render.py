@@ -641,13 +641,13 @@ class VideoRecorder:
         self._ground = 0.0
 
     # ---------------------------------------------------------------- callbacks
-    def on_start(self, sim: Any, scenario: Any) -> None:
+    def on_start(self, info: Any) -> None:
         """Create the GL context and the video file."""
         t0 = time.perf_counter()
         self.out.mkdir(parents=True, exist_ok=True)
-        self._sim = sim
+        sim = self._sim = info.sim
         self._zones = sim.tof.zones
-        self._n_planes = len(scenario.planes)
+        self._n_planes = len(info.planes)
         self._renderer = OffscreenRenderer(sim.model, SNAPSHOT_SIZE)
         self._camera = ChaseCamera()
         if self.video:
@@ -664,9 +664,9 @@ class VideoRecorder:
             self._writer.add(rgb)
             self.frames_written += 1
 
-    def on_record(self, t: float, sim: Any, odom: Any, mission: Any, leg: Any) -> None:
+    def on_record(self, t: float, odom: Any, node: Any, leg: Any, extra: Any) -> None:
         """Watch the mission phase and take the snapshots at its transitions."""
-        phase, plane = str(mission.phase), int(mission.s.target_index)
+        phase, plane = str(node.mission.phase), int(node.mission.s.target_index)
         before, self._phase, self._plane = self._phase, phase, plane
         if phase == before:
             if phase == "rest":

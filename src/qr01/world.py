@@ -13,6 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+#: Thickness of every inclined plane's slab (m); its top face is the landing surface.
+PLANE_THICKNESS_M = 0.04
+
 
 class ScenarioError(ValueError):
     """An invalid scenario; the message names the field and its allowed range."""

@@ -127,7 +127,7 @@ EQ36_ROWS: tuple[str, ...] = (
 #: body z = CAD y. Shape (3, 3).
 R_BODY_FROM_CAD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
-_RESOURCE_PACKAGE = "qr01.design"
+_RESOURCE_PACKAGE = "qr01.gear"
 _RESOURCE_FILE = "data/table1.csv"
 
 

@@ -24,12 +24,20 @@ from qr01.campaign.scenarios import (
     config_digest,
     parse_slope_range,
 )
+from qr01.cli.common import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    add_gear_flag,
+    console,
+    dump_json,
+)
 from qr01.config import VehicleConfig
 
 if TYPE_CHECKING:
     from qr01.campaign.store import CampaignStore
 
-EXIT_INTERRUPTED = 130
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,12 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="on",
         help="ToF noise, dropouts and status model (default on)",
     )
-    parser.add_argument(
-        "--gear",
-        choices=("linkage", "kinematic"),
-        default=None,
-        help="gear fidelity (default: the config's sim.gear)",
-    )
+    add_gear_flag(parser)
     parser.add_argument(
         "--seed",
         type=int,
@@ -167,7 +170,6 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     """``qr01 campaign``: exit 0 if every trial succeeded, 1 if any failed, 2 on bad input,
     130 if interrupted (the rows written so far are kept: rerun the command to resume)."""
     from qr01.campaign.runner import check_ray_address, ray_connect
-    from qr01.cli import EXIT_BAD_INPUT, console
 
     started_ray = False
     try:
@@ -199,7 +201,6 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     from qr01.campaign.plots import plot_campaign
     from qr01.campaign.report import summarize
     from qr01.campaign.runner import default_workers, run_campaign
-    from qr01.cli import EXIT_FAILED, EXIT_OK, console, dump_json
     from qr01.log.store import write_json
 
     before = store.table().column("success").to_pylist()
@@ -232,7 +233,7 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     }
     files = [store.write_results(), write_json(summary, args.out / "summary.json")]
     if not args.no_plots:
-        files += plot_campaign(summary, table, args.out)
+        files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
     if args.json:
         dump_json(summary)
     else:

@@ -19,20 +19,16 @@ The simulated ToF frames and the servo travel over the loopback transport of
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import signal
 import socket
 import time
-from pathlib import Path
 from typing import Any
 
 from qr01.config import VehicleConfig
 from qr01.control.autopilot import Autopilot, Mode
-from qr01.control.flight import PositionSetpoint
-from qr01.control.leg_controller import max_landing_slope_deg
 from qr01.hw.devices import DEVICES_PORT, MAX_DATAGRAM
 from qr01.hw.frames import enu_to_ned, ned_to_enu, quat_enu_flu_to_ned_frd, yaw_ned_to_enu
 from qr01.hw.mavlink_link import (
@@ -40,17 +36,17 @@ from qr01.hw.mavlink_link import (
     PX4_MAIN_MODE_OFFBOARD,
     PX4_SUB_MODE_AUTO_LAND,
     PX4_SUB_MODE_AUTO_LOITER,
+    SERVE_URL,
     px4_custom_mode,
 )
-from qr01.log.store import write_json
+from qr01.log.summary import build_summary, landing_outcome
+from qr01.ports import PositionSetpoint
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.simulator import Simulator, airframe_of
-from qr01.sim.world import Scenario, ScenarioError, parse_planes, thesis_world
+from qr01.world import Scenario
 
-DEFAULT_MAVLINK_URL = "udpout:127.0.0.1:14540"  # PX4 SITL's offboard API port
 TELEMETRY_HZ = 50.0
 SYS_STATE_HZ = 5.0
-JUDGE_HZ = 50.0
 PX4_SYSID, PX4_COMPID = 1, 1
 
 
@@ -83,7 +79,7 @@ class Px4SimServer:
         self,
         cfg: VehicleConfig,
         scenario: Scenario,
-        url: str = DEFAULT_MAVLINK_URL,
+        url: str = SERVE_URL,
         devices_port: int = DEVICES_PORT,
         speed: float = 1.0,
         client_timeout_s: float = 3.0,
@@ -98,7 +94,7 @@ class Px4SimServer:
         self.cfg, self.scenario, self.speed = cfg, scenario, speed
         self.sim = Simulator(cfg, scenario, gear)  # type: ignore[arg-type]
         self.autopilot = Autopilot(cfg, airframe_of(self.sim))
-        self.judge = PhysicsJudge(scenario, min_rest_s=0.5 * cfg.mission.rest_s)
+        self.judge = PhysicsJudge(cfg, scenario)
         self.conn = mavutil.mavlink_connection(
             url, source_system=PX4_SYSID, source_component=PX4_COMPID
         )
@@ -108,7 +104,8 @@ class Px4SimServer:
         self.dev_client: tuple[str, int] | None = None
         self.client_timeout_s = client_timeout_s
         self.client_seen_wall: float | None = None
-        self.telemetry: dict[str, Any] = {}
+        # the client mission's record per plane, as the device channel last carried it
+        self.attempts: list[dict[str, Any] | None] = [None] * len(scenario.planes)
         self._stop = False
         self._t0_wall = time.monotonic()
 
@@ -169,7 +166,15 @@ class Px4SimServer:
             if isinstance(msg, dict):
                 if isinstance(msg.get("servo_rad"), int | float):
                     self.sim.set_servo_target(float(msg["servo_rad"]))
-                self.telemetry.update({k: v for k, v in msg.items() if k != "servo_rad"})
+                self._take_attempts(msg.get("attempts"))
+
+    def _take_attempts(self, attempts: Any) -> None:
+        """Keep at most one record per plane (fixed memory whatever the client sends)."""
+        if not isinstance(attempts, list):
+            return
+        for i, a in enumerate(attempts[: len(self.attempts)]):
+            if isinstance(a, dict):
+                self.attempts[i] = a
 
     def _send_frame(self) -> None:
         if self.dev_client is None:
@@ -236,7 +241,7 @@ class Px4SimServer:
             "state": TELEMETRY_HZ,
             "sys": SYS_STATE_HZ,
             "tof": self.cfg.tof.rate_hz,
-            "judge": JUDGE_HZ,
+            "judge": self.cfg.judge.rate_hz,
         }
         every = {name: self._every(hz, ctrl_dt) for name, hz in rates.items()}
         k = 0
@@ -252,7 +257,7 @@ class Px4SimServer:
             if k % every["tof"] == 0:
                 self._send_frame()
             if k % every["judge"] == 0:
-                self.judge.observe(self.sim, self.autopilot.armed)
+                self.judge.observe_sim(self.sim, self.autopilot.armed)
             p, v, q, w = self.sim.state_lists()
             self.sim.set_rotor_thrusts(self.autopilot.update(self.sim.time_s, p, v, q, w))
             self.sim.step(nstep)
@@ -273,99 +278,21 @@ class Px4SimServer:
         return seen is not None and time.monotonic() - seen > self.client_timeout_s
 
     def summary(self) -> dict[str, Any]:
-        """Physics-judged landings in the format of ``qr01 simulate``'s summary."""
-        landings = []
-        limit = max_landing_slope_deg(self.cfg)
-        for i, plane in enumerate(self.scenario.planes):
-            v = self.judge.verdict(i)
-            refused = not v.came_to_rest and plane.slope_deg > limit
-            landings.append(
-                {
-                    "slope_deg": plane.slope_deg,
-                    "aspect_deg": plane.aspect_deg % 360.0,
-                    "est_slope_deg": self.telemetry.get(f"est_slope_deg_{i}"),
-                    "est_aspect_deg": self.telemetry.get(f"est_aspect_deg_{i}"),
-                    "attempted": not refused,
-                    "landed": v.landed,
-                    "failure": v.failure,
-                    "pads_in_contact": list(v.pads_in_contact),
-                    "tilt_at_rest_deg": v.tilt_at_rest_deg,
-                    "touchdown_speed_mps": v.touchdown_speed_mps,
-                    "slide_m": v.slide_m,
-                    "descent_time_s": None,
-                    "correctly_refused": True if refused else None,
-                }
-            )
-        wall = time.monotonic() - self._t0_wall
-        success = all(o["landed"] or o["correctly_refused"] for o in landings)
-        return {
-            "landings": landings,
-            "success": success,
-            "gear": self.sim.gear,
-            "seed": self.scenario.seed,
-            "sim_time_s": self.sim.time_s,
-            "wall_time_s": wall,
-            "real_time_factor": self.sim.time_s / wall if wall > 0 else None,
-            "interrupted": self._stop,
-        }
+        """Physics-judged landings, built as ``qr01 simulate`` builds its summary."""
+        landings = [
+            landing_outcome(self.cfg, plane, self.judge.verdict(i), self.attempts[i])
+            for i, plane in enumerate(self.scenario.planes)
+        ]
+        return build_summary(
+            landings,
+            source="sim serve",
+            gear=self.sim.gear,
+            seed=self.scenario.seed,
+            sim_time_s=self.sim.time_s,
+            wall_time_s=time.monotonic() - self._t0_wall,
+            interrupted=self._stop,
+        )
 
     def close(self) -> None:
         self.conn.close()
         self.dev.close()
-
-
-# ------------------------------------------------------------------------------ CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``qr01 sim serve``."""
-    parser.add_argument("action", choices=("serve",), help="serve: a simulated PX4 over MAVLink")
-    parser.add_argument(
-        "--mavlink",
-        default=DEFAULT_MAVLINK_URL,
-        help=f"pymavlink URL the server uses (default {DEFAULT_MAVLINK_URL})",
-    )
-    parser.add_argument(
-        "--devices-port",
-        type=int,
-        default=DEVICES_PORT,
-        help=f"loopback UDP port for ToF frames and servo (default {DEVICES_PORT})",
-    )
-    parser.add_argument("--planes", default=None, help='"SLOPE:ASPECT,..." (default: thesis world)')
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gear", choices=("linkage", "kinematic"), default=None)
-    parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second")
-    parser.add_argument("--out", type=Path, default=Path("runs/serve"), help="summary folder")
-    parser.add_argument("--max-time-s", type=float, default=3600.0)
-
-
-def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
-    """``qr01 sim serve``: exit 0 when the session ended and every landing succeeded."""
-    from qr01.cli import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, console, dump_json
-
-    try:
-        scenario = (
-            thesis_world(args.seed)
-            if args.planes is None
-            else Scenario(planes=parse_planes(args.planes), seed=args.seed)
-        )
-        server = Px4SimServer(
-            cfg, scenario, args.mavlink, args.devices_port, args.speed, gear=args.gear
-        )
-    except (ScenarioError, ValueError, OSError) as err:
-        console.print(f"[red]error:[/red] {err}")
-        return EXIT_BAD_INPUT
-    console.print(
-        f"simulated PX4 on {args.mavlink}, devices on udp 127.0.0.1:"
-        f"{args.devices_port}; waiting for a client"
-    )
-    try:
-        summary = server.run(args.max_time_s)
-    finally:
-        server.close()
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_json(summary, args.out / "summary.json")
-    if args.json:
-        dump_json(summary)
-    console.print(f"session over: summary in {args.out / 'summary.json'}")
-    return EXIT_OK if summary["success"] else EXIT_FAILED

@@ -1,0 +1,124 @@
+"""What every command shares: exit codes, the console, JSON output, the common flags.
+
+Exit status of every command: 0 on success, 1 when the job ran but its outcome is a failure
+(a landing failed), 2 on bad input (configuration, arguments or files), 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from rich.console import Console
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+#: Messages and progress go to stderr, so that ``--json`` output on stdout stays parseable.
+console = Console(stderr=True)
+
+
+def dump_json(obj: Any) -> None:
+    """Print one JSON object on stdout."""
+    sys.stdout.write(json.dumps(obj, indent=2) + "\n")
+
+
+def error(message: str) -> int:
+    """Print a one-line error and return :data:`EXIT_BAD_INPUT`."""
+    console.print(f"[red]error:[/red] {message}", highlight=False)
+    return EXIT_BAD_INPUT
+
+
+def add_planes_flags(parser: argparse.ArgumentParser) -> None:
+    """``--planes`` and ``--seed``: which planes to fly to (default: the thesis world)."""
+    parser.add_argument(
+        "--planes",
+        default=None,
+        help='planes as "SLOPE:ASPECT,..." in deg (default: the thesis world)',
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of everything random")
+
+
+def add_gear_flag(parser: argparse.ArgumentParser) -> None:
+    """``--gear``: the simulated gear's fidelity."""
+    parser.add_argument(
+        "--gear",
+        choices=("linkage", "kinematic"),
+        default=None,
+        help="gear fidelity (default: the config's sim.gear)",
+    )
+
+
+def planes_from_args(args: argparse.Namespace) -> tuple[Any, ...]:
+    """The planes ``--planes`` / ``--seed`` describe.
+
+    Raises
+    ------
+    qr01.world.ScenarioError
+        Naming the flag that is out of range.
+    """
+    from qr01.world import ScenarioError, parse_planes, thesis_world
+
+    if args.seed < 0:
+        raise ScenarioError(f"--seed must be >= 0, got {args.seed}")
+    return thesis_world(args.seed).planes if args.planes is None else parse_planes(args.planes)
+
+
+def check_finite(name: str, value: float, lo: float, hi: float) -> None:
+    """Raise ``ValueError`` naming the flag unless ``lo <= value <= hi``."""
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value}")
+
+
+def results_table(result: Any) -> Any:
+    """A rich table of a :class:`~qr01.log.summary.RunResult`'s landings (fits 80 columns)."""
+    from rich.table import Table
+
+    rtf = result.real_time_factor
+    t = Table(
+        title=f"QR01 landings, {result.gear} gear, seed {result.seed}: "
+        f"{result.sim_time_s:.0f} s flown in {result.wall_time_s:.1f} s "
+        f"({rtf:.0f}x)",
+        caption="angles in deg",
+    )
+    failures = any(o.failure for o in result.landings)
+    heads = [
+        "#",
+        "slope",
+        "est",
+        "aspect",
+        "est",
+        "landed",
+        "tilt",
+        "v_td m/s",
+        "slide mm",
+        "descent s",
+    ] + (["failure"] if failures else [])
+    for h in heads:
+        t.add_column(h, justify="left" if h == "failure" else "right")
+
+    def f(v: float | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    for i, o in enumerate(result.landings, start=1):
+        landed = (
+            "[green]yes[/green]"
+            if o.landed
+            else ("[yellow]refused[/yellow]" if not o.attempted else "[red]no[/red]")
+        )
+        row = [
+            str(i),
+            f"{o.slope_deg:.1f}",
+            f(o.est_slope_deg, ".1f"),
+            f"{o.aspect_deg:.0f}",
+            f(o.est_aspect_deg, ".0f"),
+            landed,
+            f(o.tilt_at_rest_deg, ".1f"),
+            f(o.touchdown_speed_mps, ".2f"),
+            f(None if o.slide_m is None else o.slide_m * 1e3, ".1f"),
+            f(o.descent_time_s, ".1f"),
+        ]
+        t.add_row(*row, *([o.failure or ""] if failures else []))
+    return t

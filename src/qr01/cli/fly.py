@@ -1,0 +1,112 @@
+"""``qr01 fly``: the landing mission on PX4 over MAVLink, with the Pi's devices or the
+simulator's. Imports neither MuJoCo nor matplotlib until it writes the figures at the end."""
+
+from __future__ import annotations
+
+import argparse
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from qr01.cli.common import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    add_planes_flags,
+    console,
+    dump_json,
+    error,
+    planes_from_args,
+    results_table,
+)
+from qr01.config import VehicleConfig
+from qr01.hw.devices import DEVICES_PORT
+from qr01.hw.mavlink_link import FLY_URL
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``qr01 fly``."""
+    parser.add_argument(
+        "--connect",
+        default=FLY_URL,
+        help=f"pymavlink URL of PX4 (default {FLY_URL}, SITL's "
+        "offboard port; on the Pi e.g. /dev/serial0,921600)",
+    )
+    parser.add_argument(
+        "--devices",
+        choices=("pi", "sim"),
+        default="pi",
+        help="pi: VL53L5CX + PWM servo; sim: the devices of qr01 sim serve",
+    )
+    parser.add_argument("--devices-port", type=int, default=DEVICES_PORT)
+    add_planes_flags(parser)
+    parser.add_argument("--connect-timeout-s", type=float, default=30.0)
+    parser.add_argument("--max-time-s", type=float, default=1800.0)
+    parser.add_argument(
+        "--out", type=Path, default=None, help="run folder (default runs/fly-<timestamp>/)"
+    )
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+
+
+def _devices(args: argparse.Namespace, cfg: VehicleConfig) -> tuple[Any, Any]:
+    from qr01.hw.devices import PwmServo, SimDevices, VL53L5CXSource
+
+    if args.devices == "sim":
+        sim = SimDevices(port=args.devices_port, n_zones=cfg.tof.zones_per_side**2)
+        return sim, sim
+    return VL53L5CXSource(cfg.tof), PwmServo(cfg.servo)
+
+
+def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
+    """``qr01 fly``: 0 if every target was landed on or rightly refused, 1 on failure or lost
+    link, 2 on bad input or missing hardware, 130 if interrupted (the run folder is written)."""
+    from qr01.hw.devices import HardwareError
+    from qr01.hw.fly import fly
+    from qr01.hw.mavlink_link import LinkError, MavlinkVehicle
+    from qr01.log.mcap_log import McapRecorder
+    from qr01.log.run_folder import write_run
+    from qr01.world import ScenarioError
+
+    try:
+        planes = planes_from_args(args)
+        tof, servo = _devices(args, cfg)
+    except (ScenarioError, HardwareError) as err:
+        return error(str(err))
+    out = args.out or Path("runs") / datetime.now(UTC).strftime("fly-%Y%m%d-%H%M%S")
+    link = MavlinkVehicle(args.connect)
+    try:
+        link.wait_for_autopilot(args.connect_timeout_s)
+        console.print(f"PX4 found on {args.connect}; flying {len(planes)} target(s)")
+        out.mkdir(parents=True, exist_ok=True)
+        recorder = McapRecorder(cfg, out / "run.mcap")
+        result = fly(
+            cfg,
+            link,
+            tof,
+            servo,
+            planes,
+            seed=args.seed,
+            max_time_s=args.max_time_s,
+            observers=[recorder],
+        )
+    except LinkError as err:
+        console.print(f"[red]error:[/red] {err}")
+        return EXIT_FAILED
+    finally:
+        link.close()
+        for dev in {id(tof): tof, id(servo): servo}.values():
+            getattr(dev, "close", lambda: None)()
+    files = write_run(result, out, plots=not args.no_plots)
+    if args.json:
+        dump_json(result.summary())
+    else:
+        Console().print(results_table(result))
+        console.print(f"run folder: {out}/ ({len(files)} files)")
+    if result.aborted:
+        console.print(f"[red]aborted:[/red] {result.aborted}")
+        return EXIT_FAILED
+    if result.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_OK if result.success else EXIT_FAILED

@@ -1,0 +1,143 @@
+"""Rotations, angles and gravity: the only copy in QR01.
+
+Conventions: quaternions are (w, x, y, z) Hamilton quaternions, as MuJoCo has them; a
+quaternion ``q`` of a body maps body vectors to world vectors (world-from-body). Inside QR01
+the world is ENU (x east, y north, z up) and the body FLU (x forward, y left, z up); PX4's
+NED / FRD are met only in :mod:`qr01.hw.frames`. Angles in radians.
+
+The small-vector functions work on plain tuples of floats: the flight cascade calls them at
+hundreds of hertz from Python, where numpy's per-call overhead on 3-vectors costs more than
+the arithmetic (measured: 158 us per cascade update with numpy, see docs/simulation.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "GRAVITY_MPS2",
+    "Quat",
+    "Vec",
+    "body_axis_z",
+    "cross",
+    "normalize",
+    "quat_conj",
+    "quat_from_matrix",
+    "quat_from_two_vectors",
+    "quat_mul",
+    "quat_to_matrix",
+    "rotation_z",
+    "tilt_of",
+    "wrap_pi",
+    "yaw_of",
+]
+
+#: Standard gravity (m/s^2), used by the model, the autopilot and the sensor models alike.
+GRAVITY_MPS2 = 9.81
+
+Vec = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Angle wrapped to [-pi, pi) (rad)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def cross(u: Vec, v: Vec) -> Vec:
+    """Cross product of two 3-vectors."""
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
+def normalize(v: tuple[float, ...]) -> tuple[float, ...]:
+    """``v`` divided by its Euclidean norm (any length)."""
+    n = math.sqrt(sum(c * c for c in v))
+    return tuple(c / n for c in v)
+
+
+def quat_mul(a: Quat, b: Quat) -> Quat:
+    """Hamilton product ``a * b`` of (w, x, y, z) quaternions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def quat_conj(q: Quat) -> Quat:
+    """Conjugate (the inverse of a unit quaternion)."""
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def quat_from_two_vectors(u: Vec, v: Vec) -> Quat:
+    """Shortest rotation taking unit vector ``u`` onto unit vector ``v``, (w, x, y, z)."""
+    c = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    if c < -1.0 + 1e-9:  # opposite: half a turn about any perpendicular axis
+        axis = cross(u, (1.0, 0.0, 0.0))
+        if abs(axis[0]) + abs(axis[1]) + abs(axis[2]) < 1e-6:
+            axis = cross(u, (0.0, 1.0, 0.0))
+        ax = normalize(axis)
+        return (0.0, ax[0], ax[1], ax[2])
+    a = cross(u, v)
+    return normalize((1.0 + c, a[0], a[1], a[2]))  # type: ignore[return-value]
+
+
+def quat_from_matrix(r: ArrayLike) -> Quat:
+    """(w, x, y, z) of a rotation matrix, shape (3, 3) (Shepperd's method)."""
+    r = np.asarray(r, dtype=float)
+    t = float(np.trace(r))
+    if t > 0.0:
+        s = 2.0 * math.sqrt(t + 1.0)
+        q = [0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * math.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        q = [0.0, 0.0, 0.0, 0.0]
+        q[0] = (r[k, j] - r[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (r[j, i] + r[i, j]) / s
+        q[1 + k] = (r[k, i] + r[i, k]) / s
+    return normalize(tuple(float(c) for c in q))  # type: ignore[return-value]
+
+
+def quat_to_matrix(q: Quat | ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrix of a (w, x, y, z) quaternion, shape (3, 3); ``q`` is normalised first."""
+    w, x, y, z = normalize(tuple(float(c) for c in q))  # type: ignore[arg-type]
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def body_axis_z(q: Quat) -> Vec:
+    """Body z in the world frame: the third column of the rotation matrix of unit ``q``."""
+    w, x, y, z = q
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+
+
+def yaw_of(q: Quat | ArrayLike) -> float:
+    """Heading of body x from world x toward world y (rad), of a (w, x, y, z) quaternion."""
+    w, x, y, z = (float(c) for c in q)  # type: ignore[union-attr]
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def tilt_of(q: Quat | ArrayLike) -> float:
+    """Angle between body z and world z (rad), of a (w, x, y, z) quaternion."""
+    _, x, y, _ = normalize(tuple(float(c) for c in q))  # type: ignore[arg-type]
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+
+
+def rotation_z(angle_rad: float) -> NDArray[np.float64]:
+    """Rotation matrix about z by ``angle_rad`` (rad), shape (3, 3)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

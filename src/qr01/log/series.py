@@ -1,0 +1,101 @@
+"""The time series of a run (``timeseries.parquet``), recorded from port messages.
+
+:class:`SeriesRecorder` is a :class:`~qr01.ports.RunObserver`: every loop (simulation, the
+stand-in, a real flight) feeds it the same messages at the mission rate, plus a mapping of what
+only that loop knows (the simulator's true servo angle and plane; on a real vehicle, nothing).
+Columns a loop cannot fill are NaN. Angles in degrees where the name says so (this is an edge:
+plots and Parquet), radians otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from qr01.control.mission import Phase
+from qr01.ports import LegOutput, Odometry
+
+PHASES = [p.value for p in Phase]
+
+COLUMNS = (
+    "t",
+    "x",
+    "y",
+    "z",
+    "vx",
+    "vy",
+    "vz",
+    "yaw",
+    "tilt_deg",
+    "yaw_sp",
+    "yaw_target",
+    "servo_target",
+    "servo_actual",
+    "leg_left",
+    "leg_right",
+    "pad_distance_est",
+    "est_slope_deg",
+    "est_aspect_deg",
+    "true_slope_deg",
+    "true_aspect_deg",
+    "n_valid",
+    "phase",
+    "target",
+    "armed",
+    "thrust_n",
+)
+
+
+def _nan(v: float | None) -> float:
+    return math.nan if v is None else float(v)
+
+
+class SeriesRecorder:
+    """Time series at the mission rate, as growing columns.
+
+    ``extra`` of :meth:`on_record` may carry ``armed``, ``servo_target`` (the command as the
+    actuator clipped it), ``servo_actual``, ``leg_left``, ``leg_right``, ``true_slope_deg``,
+    ``true_aspect_deg`` and ``thrust_n``.
+    """
+
+    def __init__(self) -> None:
+        self.cols: dict[str, list[float]] = {c: [] for c in COLUMNS}
+
+    def on_record(
+        self, t: float, odom: Odometry, node: Any, leg: LegOutput | None, extra: Mapping[str, Any]
+    ) -> None:
+        """Append one row."""
+        mission = node.mission
+        p, v = odom.position_m, odom.velocity_mps
+        n_targets = max(1, len(mission.targets))
+        row = {
+            "t": t,
+            "x": p[0],
+            "y": p[1],
+            "z": p[2],
+            "vx": v[0],
+            "vy": v[1],
+            "vz": v[2],
+            "yaw": odom.yaw_rad,
+            "tilt_deg": math.degrees(odom.tilt_rad),
+            "yaw_sp": _nan(mission.s.yaw_sp_rad),
+            "yaw_target": _nan(leg.yaw_target_rad if leg else None),
+            "servo_target": extra.get(
+                "servo_target", leg.servo_target_rad if leg else math.nan
+            ),
+            "pad_distance_est": _nan(leg.pad_distance_m if leg else None),
+            "est_slope_deg": _nan(leg.slope_deg if leg else None),
+            "est_aspect_deg": _nan(leg.aspect_deg if leg else None),
+            "n_valid": leg.estimate.n_valid if leg else 0,
+            "phase": PHASES.index(mission.phase.value),
+            "target": min(mission.s.target_index, n_targets - 1),
+        }
+        for c in COLUMNS:
+            self.cols[c].append(float(row[c]) if c in row else float(extra.get(c, math.nan)))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The columns as float arrays."""
+        return {c: np.asarray(v, dtype=float) for c, v in self.cols.items()}
