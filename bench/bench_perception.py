@@ -44,6 +44,7 @@ import numpy as np
 
 from qr01.config import load_config
 from qr01.perception import ToFFrame, ZoneGeometry, estimate_plane
+from qr01.perception.shadows import shadow_model
 
 HEIGHTS_M = (0.25, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5)
 OUTLIER_FRACTIONS = (0.0, 0.1, 0.2, 0.3)
@@ -199,6 +200,7 @@ def angle_err(a, b):
 
 def run_accuracy(cfg, geom, trials, seed, floor_m, rel, o3d):
     methods = ["svd", "robust"] + (["open3d"] if o3d else [])
+    shadows = shadow_model(cfg)
     peer = Open3DPlane(o3d, geom, cfg.tof.gate_m, seed) if o3d else None
     rows = []
     for fi, frac in enumerate(OUTLIER_FRACTIONS):
@@ -217,7 +219,9 @@ def run_accuracy(cfg, geom, trials, seed, floor_m, rel, o3d):
                         thr = 3.0 * float(sigma_model(np.array([h]), floor_m, rel)[0])
                         res = peer(mm, status, thr)
                     else:
-                        est = estimate_plane(frame, geom, cfg, servo_rad=0.0, method=m)
+                        est = estimate_plane(
+                            frame, geom, cfg, servo_rad=0.0, method=m, shadows=shadows
+                        )
                         res = (
                             (math.radians(est.slope_deg), math.radians(est.aspect_deg))
                             if est.valid
@@ -260,12 +264,14 @@ def run_timing(cfg, geom, n_frames, seed, floor_m, rel, o3d, repeats=5):
         for i in range(n_frames)
     ]
     seed_fn = SeedPlainSVD(geom, cfg.tof.gate_m)
-    estimate_plane(ToFFrame.from_arrays(*frames[0]), geom, cfg, servo_rad=0.0)  # fill caches
+    shadows = shadow_model(cfg)  # as the leg controller keeps it
+    estimate_plane(ToFFrame.from_arrays(*frames[0]), geom, cfg, 0.0, shadows=shadows)  # warm
 
     def ours(method):
         def go():
             for mm, st in frames:
-                estimate_plane(ToFFrame.from_arrays(mm, st), geom, cfg, 0.0, method)
+                frame = ToFFrame.from_arrays(mm, st)
+                estimate_plane(frame, geom, cfg, 0.0, method, shadows=shadows)
 
         return go
 

@@ -65,7 +65,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="print the sensor origin and the 64 zone directions (body frame) instead",
     )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def _error(msg: str) -> int:

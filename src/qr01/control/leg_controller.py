@@ -41,6 +41,7 @@ from qr01.gear.linkage import (
 )
 from qr01.geometry import wrap_pi
 from qr01.perception.estimate import estimate_plane
+from qr01.perception.shadows import shadow_model
 from qr01.perception.zones import ZoneGeometry
 from qr01.ports import LegOutput, LegStatus, Odometry, PlaneEstimate, ToFFrame
 
@@ -108,6 +109,7 @@ class LegController:
         self.cfg = cfg
         self.geometry = LinkageGeometry.from_gear(cfg.gear)
         self.zones = ZoneGeometry.from_config(cfg.tof)
+        self.shadows = shadow_model(cfg, flip_columns=self.zones.flip_columns)
         self.servo_limit_rad = math.radians(cfg.servo.range_deg)
         lc = cfg.leg_control
         self.max_slope_rad = max_landing_slope_rad(cfg)
@@ -166,6 +168,7 @@ class LegController:
             self.servo_cmd_rad,
             self.cfg.leg_control.method,
             odom.quat_wxyz,
+            shadows=self.shadows,
         )
         if not est.valid:
             self._last_time = t

@@ -119,7 +119,8 @@ def write_markdown(summary: dict[str, Any], figures: list[Path], out: Path) -> P
         "",
         "## Mass properties (thesis 4.1.2, Table 1)",
         f"- Table 1 total: **{mp['table1_total_mass_g']:.2f} g**; the thesis reports "
-        f"{mp['thesis_total_mass_g']:.0f} g (eq 36), which Table 1 does not reproduce",
+        f"{mp['thesis_total_mass_g']:.0f} g (eq 36), which rows 1-14 of Table 1 reproduce "
+        "(483.24 g, every inertia element within rounding; see docs/design.md)",
         f"- centre of mass (CAD frame): {', '.join(f'{v:.2f}' for v in mp['com_mm'])} mm",
         "",
         "Inertia about the CAD origin [g mm^2]:",

@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qr01.geometry import quat_to_matrix
 from qr01.perception.plane import PlaneEstimate, fit_points
-from qr01.perception.shadows import shadow_mask
+from qr01.perception.shadows import ShadowModel, shadow_mask
 from qr01.perception.validity import describe_reasons, zone_validity
 
 if TYPE_CHECKING:
@@ -52,9 +53,7 @@ def up_in_body(attitude: ArrayLike | None) -> NDArray[np.float64] | None:
         norm = float(np.linalg.norm(a))
         if not (math.isfinite(norm) and norm > 0.0):
             return None
-        w, x, y, z = a / norm
-        # third row of R(q): world z seen from the body
-        up = np.array([2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)])
+        up = quat_to_matrix(a)[2]  # third row of R(q): world z seen from the body
     elif a.shape == (3, 3):
         up = a[2].copy()
     else:
@@ -76,6 +75,7 @@ def estimate_plane(
     *,
     rng: np.random.Generator | None = None,
     seed: int = 0,
+    shadows: ShadowModel | None = None,
 ) -> PlaneEstimate:
     """Landing plane from one ToF frame, in body FLU; never raises on bad data.
 
@@ -98,6 +98,9 @@ def estimate_plane(
         Fresh hypotheses for the robust fit; default: the fixed table of ``seed``.
     seed : int
         Seed of the robust fit's hypothesis table.
+    shadows : ShadowModel, optional
+        The vehicle's shadow model with its per-angle cache (a loop keeps one); default: one
+        built for this call.
 
     Returns
     -------
@@ -116,11 +119,12 @@ def estimate_plane(
         why = frame.reason or f"frame has {frame.n_zones} zones, geometry {n}"
         reasons = zone_validity(frame, cfg.tof).reasons if frame.n_zones == n else None
         return PlaneEstimate.no_estimate(f"bad frame: {why}", zone_reasons=reasons, method=method)
-    shadow = (
-        None
-        if servo_rad is None
-        else shadow_mask(cfg, servo_rad, flip_columns=geometry.flip_columns)
-    )
+    if servo_rad is None:
+        shadow = None
+    elif shadows is not None:
+        shadow = shadows.mask(servo_rad)
+    else:
+        shadow = shadow_mask(cfg, servo_rad, flip_columns=geometry.flip_columns)
     mask, reasons = zone_validity(frame, cfg.tof, shadow)
     k = int(np.count_nonzero(mask))
     if k < 3:

@@ -300,24 +300,15 @@ class ShadowModel:
         return self._union
 
 
-_MODELS: dict[tuple[GearConfig, ToFConfig, float, bool], ShadowModel] = {}
-
-
 def shadow_model(cfg: VehicleConfig, *, flip_columns: bool = False) -> ShadowModel:
-    """The cached :class:`ShadowModel` of a vehicle (one per distinct gear and sensor)."""
-    key = (cfg.gear, cfg.tof, cfg.servo.range_deg, flip_columns)
-    model = _MODELS.get(key)
-    if model is None:
-        if len(_MODELS) > 64:  # configs changed in a long session: do not grow without bound
-            _MODELS.clear()
-        model = ShadowModel(
-            cfg.gear,
-            cfg.tof,
-            servo_limit_rad=math.radians(cfg.servo.range_deg),
-            flip_columns=flip_columns,
-        )
-        _MODELS[key] = model
-    return model
+    """A :class:`ShadowModel` of a vehicle; keep it (the leg controller does) to reuse its
+    per-angle cache."""
+    return ShadowModel(
+        cfg.gear,
+        cfg.tof,
+        servo_limit_rad=math.radians(cfg.servo.range_deg),
+        flip_columns=flip_columns,
+    )
 
 
 def shadow_mask(
@@ -340,4 +331,4 @@ def shadow_mask(
     ndarray of bool, shape (n_zones,)
         Read-only; True where a leg or pad hides any part of the zone's footprint.
     """
-    return shadow_model(cfg, flip_columns=flip_columns).mask(servo_rad)
+    return shadow_model(cfg, flip_columns=flip_columns).mask(servo_rad)  # one-off: no cache

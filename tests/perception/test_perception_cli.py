@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
 import pytest
 
 from qr01.cli import perceive as perceive_cli
+from qr01.cli.main import build_parser
 
 REQUIRED_KEYS = {
     "valid",
@@ -23,9 +23,7 @@ REQUIRED_KEYS = {
 
 
 def run(cfg, argv):
-    parser = argparse.ArgumentParser(prog="qr01 perceive")
-    perceive_cli.add_arguments(parser)
-    return perceive_cli.run(parser.parse_args(argv), cfg)
+    return perceive_cli.run(build_parser("perceive").parse_args(["perceive", *argv]), cfg)
 
 
 def rays(cfg, capsys):

@@ -277,10 +277,12 @@ def test_long_legs_break_the_thesis_column_model(cfg):
 
 
 def test_shadow_cache_and_conventions(cfg):
-    m1 = shadow_mask(cfg, math.radians(-90.0))
-    assert shadow_mask(cfg, math.radians(-90.1)) is m1  # same quantum: cached array
+    model = ShadowModel(cfg.gear, cfg.tof, servo_limit_rad=math.radians(cfg.servo.range_deg))
+    m1 = model.mask(math.radians(-90.0))
+    assert model.mask(math.radians(-90.1)) is m1  # same quantum: the model's cached array
     assert not m1.flags.writeable
-    assert shadow_mask(cfg, -10.0) is shadow_mask(cfg, -math.pi / 2)  # clipped to the range
+    assert model.mask(-10.0) is model.mask(-math.pi / 2)  # clipped to the range
+    np.testing.assert_array_equal(shadow_mask(cfg, math.radians(-90.0)), m1)  # one-off call
     assert not shadow_mask(cfg, None).any()  # unknown servo: nothing masked
     union = shadow_mask(cfg, math.nan)  # glitch: everything the legs can ever hide
     assert np.all(union >= m1) and np.all(union >= shadow_mask(cfg, math.radians(90.0)))

@@ -8,7 +8,6 @@ t |d_z| (the sensor looks along body -z), in mm.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import json
@@ -20,6 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qr01.cli import perceive as perceive_cli
+from qr01.cli.main import build_parser
 from qr01.config import override
 from qr01.perception import (
     ToFFrame,
@@ -34,10 +34,9 @@ from qr01.perception import (
 def cli_rays(cfg):
     """(origin, rays, range_kind) as ``qr01 perceive --rays --json`` prints them."""
     buf = io.StringIO()
-    parser = argparse.ArgumentParser()
-    perceive_cli.add_arguments(parser)
+    args = build_parser("perceive").parse_args(["perceive", "--rays", "--json"])
     with contextlib.redirect_stdout(buf):
-        assert perceive_cli.run(parser.parse_args(["--rays", "--json"]), cfg) == 0
+        assert perceive_cli.run(args, cfg) == 0
     data = json.loads(buf.getvalue())
     return np.array(data["origin_m"]), np.array(data["rays"]), data["range_kind"]
 

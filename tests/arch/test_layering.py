@@ -1,0 +1,153 @@
+"""The package's layering, read from the source with an AST scan (not a grep).
+
+What each folder may import is written in docs/architecture.md; this test keeps it true.
+Imports under ``if TYPE_CHECKING:`` are annotations only and do not count.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[2] / "src"
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(SRC).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    t = node.test
+    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
+        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING"
+    )
+
+
+def _imports(tree: ast.AST, module: str, is_pkg: bool) -> set[str]:
+    """qr01 modules imported at run time anywhere in the file (module level or in functions)."""
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "qr01")
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: resolve against this module
+                base = module.split(".")
+                base = base if is_pkg else base[:-1]
+                base = base[: len(base) - node.level + 1]
+                name = ".".join([*base, node.module] if node.module else base)
+            else:
+                name = node.module or ""
+            if name.split(".")[0] == "qr01":
+                found.add(name)
+                found.update(f"{name}.{a.name}" for a in node.names)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return found
+
+
+def _graph() -> dict[str, set[str]]:
+    files = {
+        _module_name(p): p for p in SRC.joinpath("qr01").rglob("*.py") if "egg-info" not in str(p)
+    }
+    graph: dict[str, set[str]] = {}
+    for mod, path in files.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        raw = _imports(tree, mod, path.name == "__init__.py")
+        graph[mod] = {r for r in raw if r in files and r != mod}  # names that are modules
+    return graph
+
+
+GRAPH = _graph()
+
+
+def _layer(mod: str) -> str:
+    parts = mod.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_the_scan_sees_the_package():
+    # not vacuous: the graph has the modules and edges the rules are about
+    assert {"qr01.geometry", "qr01.ports", "qr01.control.node", "qr01.cli.main"} <= set(GRAPH)
+    assert "qr01.control.leg_controller" in GRAPH["qr01.control.node"]
+    assert "qr01.geometry" in GRAPH["qr01.ports"]
+
+
+def test_geometry_and_ports_import_only_geometry():
+    assert GRAPH["qr01.geometry"] == set()
+    assert GRAPH["qr01.ports"] <= {"qr01.geometry"}
+
+
+@pytest.mark.parametrize(
+    "layer, forbidden",
+    [
+        ("control", {"sim", "hw", "log", "campaign", "cli", "design"}),
+        ("perception", {"sim", "hw", "log", "campaign", "cli", "control", "design"}),
+        ("gear", {"sim", "hw", "log", "campaign", "cli", "control", "perception", "design"}),
+        ("world", {"sim", "hw", "log", "campaign", "cli", "control", "perception"}),
+        ("log", {"sim", "hw", "campaign", "cli"}),
+        ("hw", {"sim", "campaign", "cli", "design"}),
+        ("sim", {"campaign", "cli", "design"}),
+        ("campaign", {"cli", "hw", "design"}),
+        ("design", {"sim", "hw", "log", "campaign", "cli", "control"}),
+    ],
+)
+def test_layers_do_not_reach_up(layer, forbidden):
+    bad = {
+        (m, d)
+        for m, deps in GRAPH.items()
+        if _layer(m) == layer
+        for d in deps
+        if _layer(d) in forbidden
+    }
+    assert not bad, sorted(bad)
+
+
+def test_nothing_imports_cli_but_cli():
+    bad = {(m, d) for m, deps in GRAPH.items() for d in deps if _layer(d) == "cli"}
+    assert all(_layer(m) == "cli" for m, _ in bad), sorted(bad)
+
+
+def test_no_import_cycles():
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+
+    def strongconnect(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in GRAPH.get(v, ()):
+            if w not in index:
+                strongconnect(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in sorted(GRAPH):
+        if v not in index:
+            strongconnect(v)
+    assert not cycles, cycles
