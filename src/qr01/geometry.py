@@ -54,6 +54,10 @@ def cross(u: Vec, v: Vec) -> Vec:
 
 def normalize(v: tuple[float, ...]) -> tuple[float, ...]:
     """``v`` divided by its Euclidean norm (any length)."""
+    if len(v) == 4:  # the hot path (quaternions in the cascade), written out for speed
+        a, b, c, d = v
+        n = math.sqrt(a * a + b * b + c * c + d * d)
+        return (a / n, b / n, c / n, d / n)
     n = math.sqrt(sum(c * c for c in v))
     return tuple(c / n for c in v)
 

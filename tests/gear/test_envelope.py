@@ -317,7 +317,9 @@ def test_envelope_summary_for_the_default_config(cfg) -> None:
 
 
 def test_plot_slope_maps_writes_pngs(cfg, tmp_path) -> None:
-    paths = env.plot_slope_maps(cfg, tmp_path / "fig")
+    from qr01.design import plots
+
+    paths = plots.plot_slope_maps(cfg, tmp_path / "fig")
     assert [p.name for p in paths] == ["envelope_l_b.png", "envelope_l_d.png"]
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

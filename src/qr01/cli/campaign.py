@@ -39,7 +39,6 @@ if TYPE_CHECKING:
     from qr01.campaign.store import CampaignStore
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``qr01 campaign``."""
     parser.add_argument("--trials", type=int, required=True, metavar="N", help="number of trials")

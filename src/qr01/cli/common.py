@@ -72,6 +72,27 @@ def check_finite(name: str, value: float, lo: float, hi: float) -> None:
         raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value}")
 
 
+def finish_run(args: argparse.Namespace, result: Any, out: Any) -> int:
+    """Write the run folder, print the table (or the JSON summary) and give the exit status:
+    0 all landings right, 1 a landing failed or the run was aborted, 130 interrupted."""
+    from rich.console import Console as StdoutConsole
+
+    from qr01.log.run_folder import write_run
+
+    files = write_run(result, out, plots=not args.no_plots)
+    if args.json:
+        dump_json(result.summary())
+    else:
+        StdoutConsole().print(results_table(result))
+        console.print(f"run folder: {out}/ ({len(files)} files)")
+    if result.aborted:
+        console.print(f"[red]aborted:[/red] {result.aborted}")
+        return EXIT_FAILED
+    if result.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_OK if result.success else EXIT_FAILED
+
+
 def results_table(result: Any) -> Any:
     """A rich table of a :class:`~qr01.log.summary.RunResult`'s landings (fits 80 columns)."""
     from rich.table import Table

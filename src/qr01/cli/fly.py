@@ -8,18 +8,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from rich.console import Console
-
 from qr01.cli.common import (
     EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
     add_planes_flags,
     console,
-    dump_json,
     error,
+    finish_run,
     planes_from_args,
-    results_table,
 )
 from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
@@ -66,7 +61,6 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     from qr01.hw.fly import fly
     from qr01.hw.mavlink_link import LinkError, MavlinkVehicle
     from qr01.log.mcap_log import McapRecorder
-    from qr01.log.run_folder import write_run
     from qr01.world import ScenarioError
 
     try:
@@ -98,15 +92,4 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         link.close()
         for dev in {id(tof): tof, id(servo): servo}.values():
             getattr(dev, "close", lambda: None)()
-    files = write_run(result, out, plots=not args.no_plots)
-    if args.json:
-        dump_json(result.summary())
-    else:
-        Console().print(results_table(result))
-        console.print(f"run folder: {out}/ ({len(files)} files)")
-    if result.aborted:
-        console.print(f"[red]aborted:[/red] {result.aborted}")
-        return EXIT_FAILED
-    if result.interrupted:
-        return EXIT_INTERRUPTED
-    return EXIT_OK if result.success else EXIT_FAILED
+    return finish_run(args, result, out)

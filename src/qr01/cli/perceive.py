@@ -35,7 +35,6 @@ if TYPE_CHECKING:
 __all__ = ["add_arguments", "run"]
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``perceive`` options to ``parser``."""
     parser.add_argument(

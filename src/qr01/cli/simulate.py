@@ -7,17 +7,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from qr01.cli.common import (
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
     add_gear_flag,
     add_planes_flags,
     check_finite,
     console,
-    dump_json,
     error,
+    finish_run,
     planes_from_args,
-    results_table,
 )
 from qr01.config import VehicleConfig
 from qr01.world import Scenario, ScenarioError, Wind
@@ -109,10 +105,8 @@ def observers_for(args: argparse.Namespace, cfg: VehicleConfig, out: Path) -> li
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     """``qr01 simulate``: exit 0 if every attempted landing landed and every refusal was
     right, 1 otherwise, 2 on bad input, 130 if interrupted (outputs still written)."""
-    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from qr01.log.run_folder import write_run
     from qr01.sim.run import run_mission
 
     try:
@@ -145,12 +139,4 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             progress=progress,
             observers=observers_for(args, cfg, out),
         )
-    files = write_run(result, out, plots=not args.no_plots)
-    if args.json:
-        dump_json(result.summary())
-    else:
-        Console().print(results_table(result))
-        console.print(f"run folder: {out}/ ({len(files)} files)")
-    if result.interrupted:
-        return EXIT_INTERRUPTED
-    return EXIT_OK if result.success else EXIT_FAILED
+    return finish_run(args, result, out)

@@ -1,16 +1,28 @@
-"""Figures of the linkage study (thesis Figs 26-30), written as PNG."""
+"""Figures of the design study, written as PNG: the slope maps of the leg configurations
+(thesis Figs 20-21) and the linkage study (Figs 26-30)."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from numpy.typing import NDArray
 
+from qr01.config import VehicleConfig
+from qr01.gear.envelope import (
+    case1_best_gamma,
+    case1_slope_map,
+    case2_eq9_slope_map,
+    case2_max_slope,
+    case2_slope_map,
+    select_shortest_legs,
+)
 from qr01.gear.linkage import LinkageGeometry, family, forward, inverse, thesis_polyfits
 
 DEG = 180.0 / math.pi
@@ -122,3 +134,129 @@ def plot_mechanism(geom: LinkageGeometry, servo_deg: tuple[float, ...], out: Pat
         ax.grid(alpha=0.3)
         ax.set_xlabel("right [m]")
     return _save(fig, out / "linkage_poses.png")
+
+
+def plot_slope_maps(cfg: VehicleConfig, out_dir: Path) -> list[Path]:
+    """Write the slope maps of Figs 21-22 as PNG, with the design point and the target contour.
+
+    ``envelope_l_b.png``: case 2 over (l, b) at the configured d (thesis Fig 22), with eq 9
+    alone dashed and the line d = b + 2l below which collision binds.
+    ``envelope_l_d.png``: case 1 at its best gamma and case 2 at the configured b, over (l, d).
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+    out_dir : Path
+        Created if missing.
+
+    Returns
+    -------
+    list of Path
+        The two files written.
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    leg, b, d = cfg.gear.leg_m, cfg.gear.pivot_spacing_m, cfg.body.footprint_m
+    target_deg = cfg.design.target_slope_deg
+    slope_deg = case2_max_slope(leg, b, d).max_slope_deg
+    levels = np.arange(0.0, 47.5, 2.5)
+    l_ax = np.linspace(0.01, 0.20, 191)
+
+    # Fig 22: case 2 over (l, b)
+    b_ax = np.linspace(0.0, 0.15, 151)
+    L, B = np.meshgrid(l_ax, b_ax)
+    fig, ax = plt.subplots(figsize=(7.0, 5.2), constrained_layout=True)
+    cs = ax.contourf(L * 1e3, B * 1e3, np.degrees(case2_slope_map(L, B, d)), levels=levels)
+    fig.colorbar(cs, ax=ax, label="max slope (deg)")
+    _target_contour(ax, L, B, case2_slope_map(L, B, d), target_deg, "k", "-")
+    _target_contour(ax, L, B, case2_eq9_slope_map(L, B), target_deg, "w", "--")
+    ax.plot(0.5 * (d - b_ax) * 1e3, b_ax * 1e3, "r:", lw=1.5)
+    sel = select_shortest_legs(math.radians(target_deg), d, [b])
+    ax.plot(sel.leg_m * 1e3, b * 1e3, "o", mfc="none", mec="k", ms=8)
+    ax.plot(leg * 1e3, b * 1e3, "r*", ms=14)
+    ax.annotate(
+        f"design l={leg * 1e3:.0f}, b={b * 1e3:.0f} mm: {slope_deg:.1f} deg",
+        (leg * 1e3, b * 1e3),
+        (8, 8),
+        textcoords="offset points",
+        color="r",
+        bbox={"fc": "w", "ec": "none", "alpha": 0.7},
+    )
+    ax.set(
+        xlim=(l_ax[0] * 1e3, l_ax[-1] * 1e3),
+        ylim=(0.0, b_ax[-1] * 1e3),
+        xlabel="leg length l (mm)",
+        ylabel="pivot spacing b (mm)",
+        title=f"Case 2 max slope, footprint d = {d * 1e3:.0f} mm\n"
+        f"solid: {target_deg:.0f} deg; dashed: {target_deg:.0f} deg by eq 9 alone; "
+        "dotted: d = b + 2l (collision binds left of it);\n"
+        f"circle: shortest l for {target_deg:.0f} deg at b = {b * 1e3:.0f} mm",
+    )
+    ax.title.set_fontsize(9)
+    p1 = out_dir / "envelope_l_b.png"
+    fig.savefig(p1, dpi=120)
+    plt.close(fig)
+
+    # Fig 21 as (l, d): case 1 at its best gamma beside case 2 at the configured b
+    d_ax = np.linspace(0.10, 0.50, 161)
+    L, D = np.meshgrid(l_ax, d_ax)
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.8), sharey=True, constrained_layout=True)
+    maps = (case1_slope_map(L, D), case2_slope_map(L, b, D))
+    titles = (
+        "Case 1 at the best leg angle\ndotted: l = d/2 (no collision above)",
+        f"Case 2, b = {b * 1e3:.0f} mm\ndotted: d = b + 2l (collision binds above)",
+    )
+    lines = (2.0 * l_ax, b + 2.0 * l_ax)
+    for ax, m, title, line, slope in zip(
+        axes,
+        maps,
+        titles,
+        lines,
+        (case1_best_gamma(leg, d)[1].max_slope_deg, slope_deg),
+        strict=True,
+    ):
+        cs = ax.contourf(L * 1e3, D * 1e3, np.degrees(m), levels=levels)
+        _target_contour(ax, L, D, m, target_deg, "k", "-")
+        ax.plot(l_ax * 1e3, line * 1e3, "r:", lw=1.5)
+        ax.plot(leg * 1e3, d * 1e3, "r*", ms=14)
+        ax.annotate(
+            f"l={leg * 1e3:.0f}, d={d * 1e3:.0f} mm: {slope:.1f} deg",
+            (leg * 1e3, d * 1e3),
+            (8, 8),
+            textcoords="offset points",
+            color="r",
+            bbox={"fc": "w", "ec": "none", "alpha": 0.7},
+        )
+        ax.set(
+            xlim=(l_ax[0] * 1e3, l_ax[-1] * 1e3),
+            ylim=(d_ax[0] * 1e3, d_ax[-1] * 1e3),
+            xlabel="leg length l (mm)",
+            title=title + f"; solid: {target_deg:.0f} deg",
+        )
+        ax.title.set_fontsize(9)
+    axes[0].set_ylabel("footprint d (mm)")
+    fig.colorbar(cs, ax=axes, label="max slope (deg)")
+    p2 = out_dir / "envelope_l_d.png"
+    fig.savefig(p2, dpi=120)
+    plt.close(fig)
+    return [p1, p2]
+
+
+def _target_contour(
+    ax: Any,
+    X: NDArray[np.float64],
+    Y: NDArray[np.float64],
+    slope_rad: NDArray[np.float64],
+    target_deg: float,
+    color: str,
+    style: str,
+) -> None:
+    """Draw the target-slope contour of a map (axes in mm)."""
+    ax.contour(
+        X * 1e3,
+        Y * 1e3,
+        np.degrees(slope_rad),
+        levels=[target_deg],
+        colors=color,
+        linestyles=style,
+        linewidths=2.0,
+    )

@@ -67,7 +67,7 @@ def write_figures(cfg: VehicleConfig, out: Path) -> list[Path]:
     """All design figures as PNG in ``out``."""
     geom = LinkageGeometry.from_gear(cfg.gear)
     limit = math.radians(cfg.servo.range_deg)
-    paths = list(envelope.plot_slope_maps(cfg, out))
+    paths = list(plots.plot_slope_maps(cfg, out))
     paths += [
         plots.plot_family(geom, out),
         plots.plot_forward(geom, limit, out),

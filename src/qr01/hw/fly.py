@@ -21,7 +21,7 @@ from qr01.config import VehicleConfig
 from qr01.control.mission import targets_at
 from qr01.control.node import LandingNode
 from qr01.log.series import SeriesRecorder
-from qr01.log.summary import LandingJudge, RunResult, landing_outcome
+from qr01.log.summary import LandingJudge, RunResult
 from qr01.ports import RunInfo, ServoSink, ToFSource, notify
 
 Clock = Callable[[], float]
@@ -91,10 +91,7 @@ def fly(
     except KeyboardInterrupt:
         interrupted = True
     t_end = clock() - t0
-    landings = [
-        landing_outcome(cfg, p, judge.verdict(i), node.mission.s.attempts[i])
-        for i, p in enumerate(planes)
-    ]
+    landings = judge.outcomes(cfg, planes, node.mission.s.attempts)
     result = RunResult(
         landings,
         t_end,

@@ -15,7 +15,7 @@ rest, and nothing but the pads touched anything while the vehicle was over plane
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -68,7 +68,8 @@ class LandingJudge:
         self.max_tilt_deg, self.max_slide_m = j.max_tilt_at_rest_deg, j.max_slide_m
         self.min_rest_s = j.min_rest_frac * cfg.mission.rest_s
         centres = np.asarray(plane_centres_m, dtype=float)
-        self._centres = centres[:, :2] if centres.size else np.zeros((0, 2))
+        # plain floats: a handful of planes, looked up at every tick
+        self._centres = [(float(c[0]), float(c[1])) for c in centres] if centres.size else []
         self.names = [f"plane{i + 1}" for i in range(len(self._centres))]
         self.watches = [_PlaneWatch() for _ in self.names]
         self._resting_on: int | None = None
@@ -76,9 +77,11 @@ class LandingJudge:
 
     def nearest_plane(self, xy_m: Any) -> int | None:
         """Index of the plane whose centre is nearest to ``xy_m`` (world ENU), or None."""
-        if not len(self._centres):
+        if not self._centres:
             return None
-        return int(np.argmin(np.linalg.norm(self._centres - np.asarray(xy_m)[:2], axis=1)))
+        x, y = float(xy_m[0]), float(xy_m[1])
+        d2 = [(cx - x) ** 2 + (cy - y) ** 2 for cx, cy in self._centres]
+        return d2.index(min(d2))
 
     def observe(
         self,
@@ -87,8 +90,7 @@ class LandingJudge:
         xy_m: Any,
         speed_mps: float,
         pads_on: tuple[str | None, str | None],
-        pad_centre_m: NDArray[np.float64],
-        tilt_deg: float,
+        rest_pose: Callable[[], tuple[NDArray[np.float64], float]],
         crash_geoms: Sequence[str] = (),
     ) -> None:
         """Record contacts, touchdowns and rests at this instant.
@@ -104,11 +106,10 @@ class LandingJudge:
             Vehicle speed (m/s), kept at the first pad contact with each plane.
         pads_on : tuple of 2 (str or None)
             Name of the plane each pad (left, right) touches, or None.
-        pad_centre_m : ndarray, shape (3,)
-            Mean of the two pad positions, world ENU (m): its travel during the rest is the
-            slide.
-        tilt_deg : float
-            Body tilt from the vertical (deg).
+        rest_pose : callable
+            Returns (mean of the two pad positions, world ENU (m), whose travel during the
+            rest is the slide; body tilt from the vertical (deg)). Called only while resting,
+            so that the judge costs little in flight.
         crash_geoms : sequence of str
             Vehicle parts other than the pads touching the world.
         """
@@ -124,15 +125,16 @@ class LandingJudge:
             if on:
                 self._resting_on = on[0]
                 w = self.watches[on[0]]
-                w.rest_start_t, w.rest_start_pads = time_s, np.array(pad_centre_m, dtype=float)
+                w.rest_start_t, w.rest_start_pads = time_s, np.array(rest_pose()[0], dtype=float)
         if armed:
             self._resting_on = None
         elif self._resting_on is not None:
             w = self.watches[self._resting_on]
             name = self.names[self._resting_on]
-            w.rest_end_t, w.rest_end_pads = time_s, np.array(pad_centre_m, dtype=float)
+            pads, tilt = rest_pose()
+            w.rest_end_t, w.rest_end_pads = time_s, np.array(pads, dtype=float)
             w.rest_pads_on = (pads_on[0] == name, pads_on[1] == name)
-            w.rest_tilt_deg = tilt_deg
+            w.rest_tilt_deg = tilt
         self._was_armed = armed
 
     def observe_belief(self, time_s: float, armed: bool, landed: bool, odom: Any) -> None:
@@ -143,7 +145,8 @@ class LandingJudge:
         near = self.nearest_plane(p)
         name = self.names[near] if (landed and near is not None) else None
         speed = float(np.linalg.norm(odom.velocity_mps))
-        self.observe(time_s, armed, p, speed, (name, name), p, math.degrees(odom.tilt_rad))
+        pose = (p, math.degrees(odom.tilt_rad))
+        self.observe(time_s, armed, p, speed, (name, name), lambda: pose)
 
     def verdict(self, j: int) -> Verdict:
         """The outcome for plane ``j`` (0-based)."""
@@ -180,6 +183,16 @@ class LandingJudge:
             slide,
             rest,
         )
+
+
+    def outcomes(
+        self, cfg: VehicleConfig, planes: Sequence[Any], attempts: Sequence[Any | None]
+    ) -> list[LandingOutcome]:
+        """Every plane's verdict joined with the mission's record (see :func:`landing_outcome`)."""
+        return [
+            landing_outcome(cfg, plane, self.verdict(i), attempts[i])
+            for i, plane in enumerate(planes)
+        ]
 
 
 @dataclass

@@ -25,6 +25,7 @@ of pad motion).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -301,12 +302,21 @@ class ShadowModel:
 
 
 def shadow_model(cfg: VehicleConfig, *, flip_columns: bool = False) -> ShadowModel:
-    """A :class:`ShadowModel` of a vehicle; keep it (the leg controller does) to reuse its
-    per-angle cache."""
+    """The :class:`ShadowModel` of a vehicle, shared by every caller with the same gear,
+    sensor and servo range in this process (its masks are filled as angles come up, about
+    0.6 ms each, and a campaign runs hundreds of missions per worker). Memoised for the last
+    few configurations; the leg controller asks for it once and keeps it."""
+    return _shadow_model(cfg.gear, cfg.tof, cfg.servo.range_deg, flip_columns)
+
+
+@functools.lru_cache(maxsize=8)
+def _shadow_model(
+    gear: GearConfig, tof: ToFConfig, servo_range_deg: float, flip_columns: bool
+) -> ShadowModel:
     return ShadowModel(
-        cfg.gear,
-        cfg.tof,
-        servo_limit_rad=math.radians(cfg.servo.range_deg),
+        gear,
+        tof,
+        servo_limit_rad=math.radians(servo_range_deg),
         flip_columns=flip_columns,
     )
 
@@ -331,4 +341,4 @@ def shadow_mask(
     ndarray of bool, shape (n_zones,)
         Read-only; True where a leg or pad hides any part of the zone's footprint.
     """
-    return shadow_model(cfg, flip_columns=flip_columns).mask(servo_rad)  # one-off: no cache
+    return shadow_model(cfg, flip_columns=flip_columns).mask(servo_rad)

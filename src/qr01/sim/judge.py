@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from qr01.config import VehicleConfig
 from qr01.log.summary import LandingJudge, Verdict
+from qr01.ports import Odometry
 from qr01.sim.simulator import Simulator
 from qr01.world import Scenario
 
@@ -30,10 +31,11 @@ class PhysicsJudge(LandingJudge):
         super().__init__(cfg, [p.centre_m for p in scenario.planes])
         self.scenario = scenario
 
-    def observe_sim(self, sim: Simulator, armed: bool) -> None:
-        """Record contacts, touchdowns and rests at this instant."""
+    def observe_sim(self, sim: Simulator, armed: bool, odom: Odometry | None = None) -> None:
+        """Record contacts, touchdowns and rests at this instant (``odom``: the simulator's
+        odometry now, if the caller has it)."""
         c = sim.contacts()
-        odom = sim.odometry()
+        odom = odom or sim.odometry()
         speed = float((odom.velocity_mps @ odom.velocity_mps) ** 0.5)
         self.observe(
             sim.time_s,
@@ -41,7 +43,6 @@ class PhysicsJudge(LandingJudge):
             odom.position_m,
             speed,
             c.pads,
-            sim.pad_positions_m().mean(0),
-            sim.tilt_deg(),
+            lambda: (sim.pad_positions_m().mean(0), sim.tilt_deg()),
             c.body_or_prop,
         )

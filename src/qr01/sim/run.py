@@ -18,8 +18,8 @@ from qr01.control.autopilot import Autopilot
 from qr01.control.mission import targets_at
 from qr01.control.node import LandingNode
 from qr01.log.series import PHASES, SeriesRecorder
-from qr01.log.summary import LandingOutcome, RunResult, landing_outcome
-from qr01.ports import PositionSetpoint, RunInfo, notify
+from qr01.log.summary import LandingOutcome, RunResult
+from qr01.ports import Odometry, PositionSetpoint, RunInfo, notify
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import GearMode
 from qr01.sim.simulator import Simulator, airframe_of
@@ -102,11 +102,12 @@ def run_mission(
             t1 = time.perf_counter()
             split["sensing"] += t1 - t0
             if frame is not None or node.mission_due(t):
-                out = node.step(t, sim.odometry(), frame)
+                odom = sim.odometry()
+                out = node.step(t, odom, frame)
                 if frame is not None and observers:
                     notify(observers, "on_frame", t, frame, out.leg)
                 if out.mission_ticked:
-                    _on_tick(t, sim, node, judge, series, autopilot, scenario, observers)
+                    _on_tick(t, odom, sim, node, judge, series, autopilot, scenario, observers)
                     if progress is not None:
                         plane = min(node.mission.s.target_index + 1, len(targets))
                         progress(t, out.phase.value, plane)
@@ -119,10 +120,7 @@ def run_mission(
     except KeyboardInterrupt:
         interrupted = True
     wall = time.perf_counter() - wall0
-    landings = [
-        landing_outcome(cfg, plane, judge.verdict(i), node.mission.s.attempts[i])
-        for i, plane in enumerate(scenario.planes)
-    ]
+    landings = judge.outcomes(cfg, scenario.planes, node.mission.s.attempts)
     result = RunResult(
         landings, sim.time_s, wall, series.arrays(), sim.gear, scenario.seed, split, interrupted
     )
@@ -132,6 +130,7 @@ def run_mission(
 
 def _on_tick(
     t: float,
+    odom: Odometry,
     sim: Simulator,
     node: LandingNode,
     judge: PhysicsJudge,
@@ -141,8 +140,7 @@ def _on_tick(
     observers: Sequence[object],
 ) -> None:
     """Judge and record at a mission tick."""
-    judge.observe_sim(sim, autopilot.armed)
-    odom = sim.odometry()
+    judge.observe_sim(sim, autopilot.armed, odom)
     i = min(node.mission.s.target_index, len(scenario.planes) - 1)
     plane = scenario.planes[i]
     extra = sim.truth()

@@ -39,7 +39,7 @@ from qr01.hw.mavlink_link import (
     SERVE_URL,
     px4_custom_mode,
 )
-from qr01.log.summary import build_summary, landing_outcome
+from qr01.log.summary import build_summary
 from qr01.ports import PositionSetpoint
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.simulator import Simulator, airframe_of
@@ -279,10 +279,7 @@ class Px4SimServer:
 
     def summary(self) -> dict[str, Any]:
         """Physics-judged landings, built as ``qr01 simulate`` builds its summary."""
-        landings = [
-            landing_outcome(self.cfg, plane, self.judge.verdict(i), self.attempts[i])
-            for i, plane in enumerate(self.scenario.planes)
-        ]
+        landings = self.judge.outcomes(self.cfg, self.scenario.planes, self.attempts)
         return build_summary(
             landings,
             source="sim serve",
