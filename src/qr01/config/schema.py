@@ -285,6 +285,56 @@ class DesignConfig(_Section):
     target_slope_deg: float = Field(25.0, gt=0.0, lt=90.0)
 
 
+class Px4SensorNoise(_Section):
+    """Sensor noise of the PX4 SITL bridge: the models and defaults of PX4's Gazebo Classic
+    plugins (PX4-SITL_gazebo-classic 807b67b: gazebo_imu_plugin, gazebo_magnetometer_plugin,
+    gazebo_barometer_plugin, gazebo_gps_plugin). See docs/px4.md."""
+
+    enabled: bool = True
+    gyro_noise_density_radps_per_sqrt_hz: float = Field(0.0008726646, ge=0.0, le=1.0)
+    gyro_random_walk_radps2_per_sqrt_hz: float = Field(0.0, ge=0.0, le=1.0)
+    gyro_bias_correlation_time_s: float = Field(1000.0, gt=0.0, le=1e6)
+    gyro_turn_on_bias_sigma_radps: float = Field(0.0, ge=0.0, le=1.0)
+    accel_noise_density_mps2_per_sqrt_hz: float = Field(0.00637, ge=0.0, le=10.0)
+    accel_random_walk_mps3_per_sqrt_hz: float = Field(0.0, ge=0.0, le=10.0)
+    accel_bias_correlation_time_s: float = Field(300.0, gt=0.0, le=1e6)
+    accel_turn_on_bias_sigma_mps2: float = Field(0.0, ge=0.0, le=10.0)
+    mag_noise_density_gauss_per_sqrt_hz: float = Field(0.4e-3, ge=0.0, le=1.0)
+    mag_random_walk_gauss_sqrt_hz: float = Field(6.4e-6, ge=0.0, le=1.0)
+    mag_bias_correlation_time_s: float = Field(600.0, gt=0.0, le=1e6)
+    baro_noise_pa: float = Field(1.0, ge=0.0, le=1000.0, description="White noise (Pa RMS).")
+    baro_drift_pa_per_s: float = Field(0.0, ge=-100.0, le=100.0)
+    gps_xy_noise_density_m_per_sqrt_hz: float = Field(2.0e-4, ge=0.0, le=10.0)
+    gps_z_noise_density_m_per_sqrt_hz: float = Field(4.0e-4, ge=0.0, le=10.0)
+    gps_vxy_noise_density_mps_per_sqrt_hz: float = Field(0.2, ge=0.0, le=10.0)
+    gps_vz_noise_density_mps_per_sqrt_hz: float = Field(0.4, ge=0.0, le=10.0)
+    gps_xy_random_walk_mps_per_sqrt_hz: float = Field(2.0, ge=0.0, le=100.0)
+    gps_z_random_walk_mps_per_sqrt_hz: float = Field(4.0, ge=0.0, le=100.0)
+    gps_correlation_steps: float = Field(
+        60.0, gt=1.0, le=1e6, description="GPS bias decay, 1/N per sensor tick (Gazebo's 60)."
+    )
+
+
+class Px4Config(_Section):
+    """PX4 SITL through :mod:`qr01.sim.px4_bridge`: where the world is on Earth, the field
+    there, sensor rates and noise. World ENU z = 0 is at ``home_alt_m`` above mean sea level."""
+
+    home_lat_deg: float = Field(47.397742, ge=-90.0, le=90.0)
+    home_lon_deg: float = Field(8.545594, ge=-180.0, le=180.0)
+    home_alt_m: float = Field(488.0, ge=-500.0, le=9000.0, description="AMSL (m).")
+    mag_declination_deg: float = Field(3.55, ge=-180.0, le=180.0, description="East of north.")
+    mag_inclination_deg: float = Field(63.52, ge=-90.0, le=90.0, description="Down from level.")
+    mag_strength_gauss: float = Field(0.4836, gt=0.0, le=1.0)
+    sensor_hz: float = Field(250.0, gt=0.0, le=2000.0, description="HIL_SENSOR (lockstep) rate.")
+    gps_hz: float = Field(10.0, gt=0.0, le=50.0)
+    mag_hz: float = Field(100.0, gt=0.0, le=1000.0)
+    baro_hz: float = Field(50.0, gt=0.0, le=1000.0)
+    gps_eph_m: float = Field(1.0, gt=0.0, le=100.0)
+    gps_epv_m: float = Field(1.0, gt=0.0, le=100.0)
+    gps_satellites: int = Field(10, ge=0, le=60)
+    noise: Px4SensorNoise = Px4SensorNoise()
+
+
 class VehicleConfig(_Section):
     """The whole vehicle: what `--config my.toml` loads."""
 
@@ -300,3 +350,4 @@ class VehicleConfig(_Section):
     aero: AeroConfig = AeroConfig()
     sim: SimConfig = SimConfig()
     design: DesignConfig = DesignConfig()
+    px4: Px4Config = Px4Config()
