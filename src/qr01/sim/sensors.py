@@ -1,0 +1,387 @@
+"""Sensor models of the PX4 SITL bridge: IMU, magnetometer, barometer and GPS.
+
+Each model follows the PX4 Gazebo Classic plugin of the same sensor
+(PX4-SITL_gazebo-classic at 807b67b, 2026): the same noise and bias processes, the same
+default parameters (in :class:`qr01.config.schema.Px4SensorNoise`), the same standard
+atmosphere. Every model draws from its own numpy ``Generator``, so one seed gives the same
+readings and switching one sensor's noise off does not change the others'.
+
+Frames: the MuJoCo side is world ENU / body FLU; every output here is what PX4 reads, in world
+NED / body FRD, through :mod:`qr01.hw.frames`. Units as in MAVLink's HIL_SENSOR and HIL_GPS:
+m/s^2, rad/s, gauss, hPa, degC; GPS in degrees, m AMSL and m/s (the bridge scales to the
+message's integers).
+
+Deviations from Gazebo, on purpose (see docs/px4.md):
+
+- the barometer's white noise is a plain N(0, sigma) draw; Gazebo runs the polar Box-Muller
+  transform on *normal* instead of uniform samples, which gives a narrower, odd distribution;
+- GPS altitude noise is added with a plus sign (Gazebo subtracts the vertical noise but adds
+  the vertical bias).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from qr01.config.schema import Px4Config, Px4SensorNoise
+from qr01.hw.frames import ENU_FROM_NED, FLU_FROM_FRD, enu_to_ned
+
+# PX4's own Earth radius (lib/geo, CONSTANTS_RADIUS_OF_EARTH), so PX4's local frame projects
+# back onto ours exactly. (Gazebo Classic uses 6353 km here.)
+EARTH_RADIUS_M = 6371000.0
+# International Standard Atmosphere, troposphere: the constants of gazebo_barometer_plugin
+TEMPERATURE_MSL_K = 288.15
+PRESSURE_MSL_PA = 101325.0
+LAPSE_RATE_K_PER_M = 0.0065
+AIR_DENSITY_MSL_KG_M3 = 1.225
+ABSOLUTE_ZERO_C = -273.15
+
+
+def flu_to_frd(v: ArrayLike) -> NDArray[np.float64]:
+    """Body vector, FLU -> FRD, shape (3,). ``FLU_FROM_FRD`` is its own inverse (hw.frames)."""
+    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+
+
+# ------------------------------------------------------------------------------ processes
+
+
+class GaussMarkovBias:
+    """Three independent first-order Gauss-Markov biases with an exact discretisation.
+
+    ``b[k+1] = exp(-dt/tau) b[k] + sqrt(sigma^2 tau / 2 (1 - exp(-2 dt/tau))) n``, the
+    process of gazebo_imu_plugin and gazebo_magnetometer_plugin (Maybeck 4-114).
+
+    Parameters
+    ----------
+    random_walk : float
+        Bias random walk sigma (unit/s/sqrt(Hz)).
+    correlation_time_s : float
+        tau (s).
+    turn_on_sigma : float
+        Standard deviation of the bias at start (unit); drawn once per :meth:`reset`.
+    rng : numpy.random.Generator
+    """
+
+    def __init__(
+        self,
+        random_walk: float,
+        correlation_time_s: float,
+        turn_on_sigma: float,
+        rng: np.random.Generator,
+    ):
+        self.random_walk, self.tau, self.turn_on_sigma = (
+            random_walk,
+            correlation_time_s,
+            turn_on_sigma,
+        )
+        self.rng = rng
+        self.reset()
+
+    def reset(self) -> None:
+        """Draw the turn-on bias."""
+        self.value = self.turn_on_sigma * self.rng.standard_normal(3)
+
+    def step(self, dt: float) -> NDArray[np.float64]:
+        """Advance by ``dt`` (s) and return the bias, shape (3,)."""
+        if self.random_walk > 0.0:
+            phi = math.exp(-dt / self.tau)
+            sigma = math.sqrt(
+                -(self.random_walk**2) * self.tau / 2.0 * (math.exp(-2.0 * dt / self.tau) - 1.0)
+            )
+            self.value = phi * self.value + sigma * self.rng.standard_normal(3)
+        return self.value
+
+
+# ------------------------------------------------------------------------------ IMU
+
+
+class ImuModel:
+    """Accelerometer and gyroscope: white noise of a noise density plus a Gauss-Markov bias
+    with a turn-on value (gazebo_imu_plugin).
+
+    Parameters
+    ----------
+    noise : Px4SensorNoise
+    rng : numpy.random.Generator
+    enabled : bool
+        False: the truth passes through unchanged.
+    """
+
+    def __init__(self, noise: Px4SensorNoise, rng: np.random.Generator, enabled: bool = True):
+        self.noise, self.rng, self.enabled = noise, rng, enabled
+        self.gyro_bias = GaussMarkovBias(
+            noise.gyro_random_walk_radps2_per_sqrt_hz,
+            noise.gyro_bias_correlation_time_s,
+            noise.gyro_turn_on_bias_sigma_radps,
+            rng,
+        )
+        self.accel_bias = GaussMarkovBias(
+            noise.accel_random_walk_mps3_per_sqrt_hz,
+            noise.accel_bias_correlation_time_s,
+            noise.accel_turn_on_bias_sigma_mps2,
+            rng,
+        )
+
+    def measure(
+        self, specific_force_frd_mps2: ArrayLike, rate_frd_radps: ArrayLike, dt: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Noisy (accelerometer, gyroscope) from the truth, body FRD.
+
+        Parameters
+        ----------
+        specific_force_frd_mps2 : array_like, shape (3,)
+            True specific force (acceleration minus gravity), body FRD (m/s^2); at rest on
+            level ground (0, 0, -g).
+        rate_frd_radps : array_like, shape (3,)
+            True body rates, FRD (rad/s).
+        dt : float
+            Sample interval (s); the white noise per sample is density / sqrt(dt).
+
+        Returns
+        -------
+        accel : ndarray, shape (3,)
+            m/s^2, body FRD.
+        gyro : ndarray, shape (3,)
+            rad/s, body FRD.
+        """
+        acc = np.asarray(specific_force_frd_mps2, dtype=float).copy()
+        gyr = np.asarray(rate_frd_radps, dtype=float).copy()
+        if not self.enabled:
+            return acc, gyr
+        n = self.noise
+        gyr += self.gyro_bias.step(dt)
+        gyr += n.gyro_noise_density_radps_per_sqrt_hz / math.sqrt(dt) * self.rng.standard_normal(3)
+        acc += self.accel_bias.step(dt)
+        acc += n.accel_noise_density_mps2_per_sqrt_hz / math.sqrt(dt) * self.rng.standard_normal(3)
+        return acc, gyr
+
+
+# ------------------------------------------------------------------------------ magnetometer
+
+
+def field_ned_gauss(declination_deg: float, inclination_deg: float, strength_gauss: float):
+    """Earth's magnetic field from declination, inclination and total intensity, world NED.
+
+    As gazebo_magnetometer_plugin computes it from the WMM tables: H = F cos I,
+    (N, E, D) = (H cos D, H sin D, F sin I).
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        Gauss, world NED.
+    """
+    d, i = math.radians(declination_deg), math.radians(inclination_deg)
+    h = strength_gauss * math.cos(i)
+    return np.array([h * math.cos(d), h * math.sin(d), strength_gauss * math.sin(i)])
+
+
+class MagModel:
+    """Three-axis magnetometer: the home's field rotated into the body, white noise and a
+    Gauss-Markov bias (gazebo_magnetometer_plugin; no turn-on bias there).
+
+    Parameters
+    ----------
+    px4 : Px4Config
+        Field (declination, inclination, strength) and noise.
+    rng : numpy.random.Generator
+    enabled : bool
+        False: no noise.
+    """
+
+    def __init__(self, px4: Px4Config, rng: np.random.Generator, enabled: bool = True):
+        self.noise, self.rng, self.enabled = px4.noise, rng, enabled
+        self.field_ned = field_ned_gauss(
+            px4.mag_declination_deg, px4.mag_inclination_deg, px4.mag_strength_gauss
+        )
+        self.field_enu = ENU_FROM_NED @ self.field_ned
+        n = px4.noise
+        self.bias = GaussMarkovBias(
+            n.mag_random_walk_gauss_sqrt_hz, n.mag_bias_correlation_time_s, 0.0, rng
+        )
+
+    def truth(self, world_from_body_enu_flu: ArrayLike) -> NDArray[np.float64]:
+        """The field in body FRD (gauss) for an attitude.
+
+        Parameters
+        ----------
+        world_from_body_enu_flu : array_like, shape (3, 3)
+            Rotation world ENU <- body FLU (MuJoCo's ``xmat`` of the body).
+        """
+        r = np.asarray(world_from_body_enu_flu, dtype=float).reshape(3, 3)
+        return flu_to_frd(r.T @ self.field_enu)
+
+    def measure(self, world_from_body_enu_flu: ArrayLike, dt: float) -> NDArray[np.float64]:
+        """Noisy field in body FRD (gauss), ``dt`` (s) since the last sample."""
+        m = self.truth(world_from_body_enu_flu)
+        if not self.enabled:
+            return m
+        sigma = self.noise.mag_noise_density_gauss_per_sqrt_hz / math.sqrt(dt)
+        return m + self.bias.step(dt) + sigma * self.rng.standard_normal(3)
+
+
+# ------------------------------------------------------------------------------ barometer
+
+
+@dataclass(frozen=True)
+class BaroSample:
+    """What HIL_SENSOR carries for the barometer.
+
+    Attributes
+    ----------
+    abs_pressure_hpa : float
+    pressure_alt_m : float
+        Altitude AMSL the pressure stands for, noise and drift included (m).
+    temperature_c : float
+    """
+
+    abs_pressure_hpa: float
+    pressure_alt_m: float
+    temperature_c: float
+
+
+def isa_pressure_pa(alt_amsl_m: float) -> float:
+    """Standard-atmosphere pressure (Pa) at an altitude AMSL (m), as gazebo_barometer_plugin."""
+    t = TEMPERATURE_MSL_K - LAPSE_RATE_K_PER_M * alt_amsl_m
+    return PRESSURE_MSL_PA / (TEMPERATURE_MSL_K / t) ** 5.256
+
+
+class BaroModel:
+    """Barometer: ISA pressure and temperature, white noise and a linear drift
+    (gazebo_barometer_plugin).
+
+    Parameters
+    ----------
+    noise : Px4SensorNoise
+    rng : numpy.random.Generator
+    gravity_mps2 : float
+        For the pressure altitude's noise term (the plugin uses the world's gravity).
+    enabled : bool
+    """
+
+    def __init__(
+        self,
+        noise: Px4SensorNoise,
+        rng: np.random.Generator,
+        gravity_mps2: float,
+        enabled: bool = True,
+    ):
+        self.noise, self.rng, self.g, self.enabled = noise, rng, gravity_mps2, enabled
+        self.drift_pa = 0.0
+
+    def measure(self, alt_amsl_m: float, dt: float) -> BaroSample:
+        """A reading at an altitude AMSL (m), ``dt`` (s) since the last one."""
+        temperature_k = TEMPERATURE_MSL_K - LAPSE_RATE_K_PER_M * alt_amsl_m
+        pressure = isa_pressure_pa(alt_amsl_m)
+        err = 0.0
+        if self.enabled:
+            self.drift_pa += self.noise.baro_drift_pa_per_s * dt
+            err = self.noise.baro_noise_pa * float(self.rng.standard_normal()) + self.drift_pa
+        density = AIR_DENSITY_MSL_KG_M3 / (TEMPERATURE_MSL_K / temperature_k) ** 4.256
+        return BaroSample(
+            abs_pressure_hpa=(pressure + err) * 0.01,
+            pressure_alt_m=alt_amsl_m - err / (self.g * density),
+            temperature_c=temperature_k + ABSOLUTE_ZERO_C,
+        )
+
+
+# ------------------------------------------------------------------------------ GPS
+
+
+def enu_to_geodetic(
+    enu_m: ArrayLike, lat0_deg: float, lon0_deg: float, alt0_m: float
+) -> tuple[float, float, float]:
+    """Local ENU offset -> latitude, longitude (deg), altitude AMSL (m).
+
+    PX4's azimuthal equidistant projection (``MapProjection::reproject`` in lib/geo, the
+    inverse of what PX4 uses to build its local frame), so that a point's NED position in
+    PX4 equals ours.
+    """
+    east, north, up = (float(c) for c in np.asarray(enu_m, dtype=float))
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    x, y = north / EARTH_RADIUS_M, east / EARTH_RADIUS_M
+    c = math.hypot(x, y)
+    if c == 0.0:
+        return lat0_deg, lon0_deg, alt0_m + up
+    sin_c, cos_c = math.sin(c), math.cos(c)
+    lat = math.asin(cos_c * math.sin(lat0) + x * sin_c * math.cos(lat0) / c)
+    lon = lon0 + math.atan2(y * sin_c, c * math.cos(lat0) * cos_c - x * math.sin(lat0) * sin_c)
+    return math.degrees(lat), math.degrees(lon), alt0_m + up
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    """One GPS fix as HIL_GPS carries it (before scaling to the message's integers).
+
+    Attributes
+    ----------
+    lat_deg, lon_deg : float
+    alt_m : float
+        AMSL (m).
+    vel_ned_mps : ndarray, shape (3,)
+        Velocity, world NED (m/s).
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_mps: NDArray[np.float64]
+
+    @property
+    def ground_speed_mps(self) -> float:
+        """Horizontal speed (m/s)."""
+        return math.hypot(float(self.vel_ned_mps[0]), float(self.vel_ned_mps[1]))
+
+    @property
+    def course_deg(self) -> float:
+        """Course over ground from north clockwise, [0, 360) deg."""
+        return math.degrees(math.atan2(self.vel_ned_mps[1], self.vel_ned_mps[0])) % 360.0
+
+
+class GpsModel:
+    """GPS receiver at the vehicle's origin: white noise and a decaying random-walk bias,
+    both updated on every sensor tick as gazebo_gps_plugin does on every world update.
+
+    Gazebo's law, per tick of ``dt``: white noise ``density sqrt(dt) n``; random walk
+    ``w = rw sqrt(dt) n``; bias ``b += w dt - b / N`` with N = ``gps_correlation_steps``.
+    The decay is per tick, not per second, so the bias' statistics depend on the tick rate:
+    run it at the HIL_SENSOR rate (250 Hz, Gazebo's 4 ms world step) to get Gazebo's numbers.
+
+    Parameters
+    ----------
+    px4 : Px4Config
+        Home position and noise.
+    rng : numpy.random.Generator
+    enabled : bool
+    """
+
+    def __init__(self, px4: Px4Config, rng: np.random.Generator, enabled: bool = True):
+        self.px4, self.noise, self.rng, self.enabled = px4, px4.noise, rng, enabled
+        self.bias_enu = np.zeros(3)
+        self._pos_noise = np.zeros(3)
+        self._vel_noise = np.zeros(3)
+
+    def propagate(self, dt: float) -> None:
+        """One tick of the noise processes (call at the sensor rate)."""
+        if not self.enabled:
+            return
+        n, s = self.noise, math.sqrt(dt)
+        xy, z = n.gps_xy_noise_density_m_per_sqrt_hz, n.gps_z_noise_density_m_per_sqrt_hz
+        vxy, vz = n.gps_vxy_noise_density_mps_per_sqrt_hz, n.gps_vz_noise_density_mps_per_sqrt_hz
+        rxy, rz = n.gps_xy_random_walk_mps_per_sqrt_hz, n.gps_z_random_walk_mps_per_sqrt_hz
+        draw = self.rng.standard_normal(9)
+        self._pos_noise = np.array([xy, xy, z]) * s * draw[0:3]
+        self._vel_noise = np.array([vxy, vxy, vz]) * s * draw[3:6]
+        walk = np.array([rxy, rxy, rz]) * s * draw[6:9]
+        self.bias_enu = self.bias_enu + walk * dt - self.bias_enu / n.gps_correlation_steps
+
+    def measure(self, position_enu_m: ArrayLike, velocity_enu_mps: ArrayLike) -> GpsSample:
+        """A fix for the true antenna position and velocity, world ENU (m, m/s)."""
+        pos = np.asarray(position_enu_m, dtype=float) + self._pos_noise + self.bias_enu
+        vel = np.asarray(velocity_enu_mps, dtype=float) + self._vel_noise
+        p = self.px4
+        lat, lon, alt = enu_to_geodetic(pos, p.home_lat_deg, p.home_lon_deg, p.home_alt_m)
+        return GpsSample(lat, lon, alt, enu_to_ned(vel))

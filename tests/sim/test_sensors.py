@@ -1,0 +1,154 @@
+"""Sensor models of the PX4 bridge against independent computations, seeded."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from qr01.config import VehicleConfig, override
+from qr01.config.schema import Px4SensorNoise
+from qr01.sim.sensors import (
+    BaroModel,
+    GaussMarkovBias,
+    GpsModel,
+    ImuModel,
+    MagModel,
+    enu_to_geodetic,
+    field_ned_gauss,
+    isa_pressure_pa,
+)
+
+DT = 0.004
+
+
+def test_imu_white_noise_matches_the_density():
+    noise = Px4SensorNoise()
+    imu = ImuModel(noise, np.random.default_rng(1))
+    samples = [imu.measure([0, 0, -9.81], [0, 0, 0], DT) for _ in range(20000)]
+    acc = np.array([a for a, _ in samples])
+    gyro = np.array([g for _, g in samples])
+    # Gazebo: sigma per sample = density / sqrt(dt)
+    assert gyro.std(0) == pytest.approx([0.0008726646 / math.sqrt(DT)] * 3, rel=0.03)
+    assert acc.std(0) == pytest.approx([0.00637 / math.sqrt(DT)] * 3, rel=0.03)
+    assert acc.mean(0) == pytest.approx([0, 0, -9.81], abs=0.005)
+
+
+def test_turn_on_bias_and_random_walk():
+    noise = Px4SensorNoise(
+        gyro_turn_on_bias_sigma_radps=0.01,
+        gyro_random_walk_radps2_per_sqrt_hz=0.002,
+        gyro_bias_correlation_time_s=5.0,
+        gyro_noise_density_radps_per_sqrt_hz=0.0,
+    )
+    biases = np.array(
+        [ImuModel(noise, np.random.default_rng(s)).gyro_bias.value for s in range(2000)]
+    )
+    assert biases.std() == pytest.approx(0.01, rel=0.05)  # turn-on bias sigma
+    # stationary Gauss-Markov: var = sigma^2 tau / 2, independent of dt
+    b = GaussMarkovBias(0.002, 5.0, 0.0, np.random.default_rng(3))
+    trace = np.array([b.step(0.05) for _ in range(40000)])[2000:]
+    assert trace.std() == pytest.approx(0.002 * math.sqrt(5.0 / 2.0), rel=0.1)
+    lag = round(5.0 / 0.05)
+    corr = np.mean(trace[lag:, 0] * trace[:-lag, 0]) / trace[:, 0].var()
+    assert corr == pytest.approx(math.exp(-1.0), abs=0.15)  # correlation e^-1 after tau
+
+
+def test_noise_off_passes_truth():
+    imu = ImuModel(
+        Px4SensorNoise(gyro_turn_on_bias_sigma_radps=0.1), np.random.default_rng(0), False
+    )
+    acc, gyro = imu.measure([1.0, 2.0, 3.0], [0.1, 0.2, 0.3], DT)
+    assert acc.tolist() == [1.0, 2.0, 3.0] and gyro.tolist() == [0.1, 0.2, 0.3]
+
+
+def test_field_components():
+    n, e, d = field_ned_gauss(3.55, 63.52, 0.4836)
+    assert math.hypot(n, e, d) == pytest.approx(0.4836)
+    assert math.degrees(math.atan2(e, n)) == pytest.approx(3.55)
+    assert math.degrees(math.atan2(d, math.hypot(n, e))) == pytest.approx(63.52)
+
+
+def test_mag_noise_and_bias(cfg: VehicleConfig):
+    mag = MagModel(cfg.px4, np.random.default_rng(2))
+    level_east = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # yaw 90 ENU
+    truth = mag.truth(level_east)
+    n, e, d = mag.field_ned
+    assert truth == pytest.approx([n, e, d])  # heading north: body x = north, y = east
+    reads = np.array([mag.measure(level_east, 0.01) for _ in range(5000)])
+    assert (reads - truth).std(0) == pytest.approx([0.4e-3 / math.sqrt(0.01)] * 3, rel=0.1)
+
+
+def test_baro_is_the_standard_atmosphere():
+    baro = BaroModel(Px4SensorNoise(baro_noise_pa=0.0), np.random.default_rng(0), 9.81)
+    for h in (0.0, 488.0, 1500.0):
+        s = baro.measure(h, 0.02)
+        # independent: p0 (1 - L h / T0)^(g M / (R L)), g M / (R L) = 5.25588
+        assert s.abs_pressure_hpa == pytest.approx(
+            1013.25 * (1 - 0.0065 * h / 288.15) ** 5.25588, abs=0.01
+        )
+        assert s.temperature_c == pytest.approx(15.0 - 0.0065 * h)
+        assert s.pressure_alt_m == pytest.approx(h)
+    assert isa_pressure_pa(0.0) == 101325.0
+
+
+def test_baro_noise_and_drift():
+    noise = Px4SensorNoise(baro_noise_pa=1.0, baro_drift_pa_per_s=0.5)
+    baro = BaroModel(noise, np.random.default_rng(4), 9.81)
+    p = np.array([baro.measure(0.0, 0.02).abs_pressure_hpa * 100.0 for _ in range(5000)])
+    drift = 0.5 * 0.02 * np.arange(1, 5001)
+    resid = p - 101325.0 - drift
+    assert resid.std() == pytest.approx(1.0, rel=0.05) and abs(resid.mean()) < 0.05
+    # the pressure altitude carries the same error, as altitude: ~8.4 m per hPa at sea level
+    s = baro.measure(0.0, 0.02)
+    err_pa = s.abs_pressure_hpa * 100.0 - 101325.0
+    assert s.pressure_alt_m == pytest.approx(-err_pa / (9.81 * 1.225), rel=1e-6)
+
+
+def _project(lat0: float, lon0: float, lat: float, lon: float) -> tuple[float, float]:
+    """PX4 lib/geo MapProjection::project (forward), written out independently."""
+    r = 6371000.0
+    la0, lo0, la, lo = (math.radians(v) for v in (lat0, lon0, lat, lon))
+    cos_d = math.sin(la0) * math.sin(la) + math.cos(la0) * math.cos(la) * math.cos(lo - lo0)
+    c = math.acos(max(-1.0, min(1.0, cos_d)))
+    k = c / math.sin(c) if abs(c) > 0 else 1.0
+    north = k * (math.cos(la0) * math.sin(la) - math.sin(la0) * math.cos(la) * math.cos(lo - lo0))
+    east = k * math.cos(la) * math.sin(lo - lo0)
+    return north * r, east * r
+
+
+def test_enu_to_geodetic_round_trips_through_px4_projection():
+    lat0, lon0 = 47.397742, 8.545594
+    for east, north in ((0.0, 0.0), (3.0, 0.0), (-120.0, 45.0), (2500.0, -1800.0)):
+        lat, lon, alt = enu_to_geodetic([east, north, 2.5], lat0, lon0, 488.0)
+        n, e = _project(lat0, lon0, lat, lon)
+        assert (n, e) == pytest.approx((north, east), abs=1e-6)
+        assert alt == 490.5
+
+
+def test_gps_statistics_follow_gazebo(cfg: VehicleConfig):
+    gps = GpsModel(cfg.px4, np.random.default_rng(5))
+    fixes = []
+    for k in range(25000):  # 100 s at 250 Hz
+        gps.propagate(DT)
+        if k % 25 == 0:
+            fixes.append(gps.measure([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]))
+    vel = np.array([f.vel_ned_mps for f in fixes])
+    assert vel.std(0) == pytest.approx([0.2 * math.sqrt(DT)] * 2 + [0.4 * math.sqrt(DT)], rel=0.1)
+    # Gazebo's bias: b += rw sqrt(dt) n dt - b / 60 per tick; stationary sigma from that law
+    a = 1.0 - 1.0 / 60.0
+    sigma_xy = 2.0 * DT**1.5 / math.sqrt(1.0 - a * a)
+    alt = np.array([f.alt_m for f in fixes]) - 489.0
+    assert alt.std() == pytest.approx(2.0 * sigma_xy, rel=0.15)  # z walk is twice xy's
+    assert alt.std() < 0.01  # Gazebo's GPS is nearly perfect: millimetres
+
+
+def test_gps_off_is_exact(cfg: VehicleConfig):
+    quiet = override(cfg, px4={"noise": {"enabled": False}})
+    gps = GpsModel(quiet.px4, np.random.default_rng(0), enabled=False)
+    gps.propagate(DT)
+    fix = gps.measure([0.0, 0.0, 0.0], [1.0, 2.0, -0.5])
+    assert (fix.lat_deg, fix.lon_deg, fix.alt_m) == (47.397742, 8.545594, 488.0)
+    assert fix.vel_ned_mps.tolist() == [2.0, 1.0, 0.5]  # ENU (1, 2, -0.5) -> NED
+    assert fix.course_deg == pytest.approx(math.degrees(math.atan2(1.0, 2.0)))
