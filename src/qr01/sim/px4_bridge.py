@@ -1,0 +1,785 @@
+"""MuJoCo as PX4 SITL's simulator: the role of Gazebo's mavlink_interface plugin.
+
+PX4's ``simulator_mavlink`` module (PX4 SITL without SIH) is a TCP *client*: it connects to
+the simulator on port 4560 + instance and then, in lockstep,
+
+- takes each HIL_SENSOR (sensor id 0) as the clock: ``time_usec`` becomes PX4's time;
+- answers with one HIL_ACTUATOR_CONTROLS once its controllers have run on that sample
+  (``time_usec`` = the sensor's; ``controls`` = the ``actuator_outputs_sim`` of
+  ``pwm_out_sim``, motors in [0, 1], all zero while disarmed; ``mode`` bit 7 = armed;
+  ``flags`` bit 0 = lockstep). It also answers while disarmed, but not before its
+  controllers have started: the startup script waits for the first HIL_SENSOR, then starts
+  the modules, so the first answers come a few hundred sensor ticks later;
+- reads HIL_GPS, DISTANCE_SENSOR (and others) whenever they come;
+- asks for HIL_STATE_QUATERNION (ground truth for its log) with MAV_CMD_SET_MESSAGE_INTERVAL.
+
+It needs no HEARTBEAT or SYSTEM_TIME from the simulator (Gazebo sends heartbeats only in HITL).
+
+The bridge's loop, one :meth:`Px4Bridge.step_once` per sensor period (4 ms = 2 MuJoCo steps)::
+
+    bridge                                      PX4 (simulator_mavlink)
+      |-- HIL_SENSOR t_k (+ HIL_GPS every 100 ms) -->|  clock := t_k, sensors, EKF2,
+      |                                              |  rate control, allocation
+      |<------------- HIL_ACTUATOR_CONTROLS t_k -----|
+      |  controls -> QR01 motor model -> rotor thrusts
+      |  devices: servo commands in, ToF frames out (loopback UDP)
+      |  MuJoCo: 2 steps, t_{k+1} = t_k + 4 ms
+      |-- HIL_SENSOR t_{k+1} ----------------------->|  ...
+
+Before PX4's first HIL_ACTUATOR_CONTROLS the bridge does not wait (PX4's boot needs its clock
+to move) and paces itself at ``speed`` x real time, as Gazebo does. From the first answer on,
+each tick waits for the answer to its own sensor message; after ``answer_timeout_s`` of wall
+time without one (PX4 may skip a cycle, e.g. around arming), it advances once with the last
+controls and counts a missed answer, as Gazebo's plugin does, so that neither side can
+deadlock. Sensor timestamps are ``(k + 1) x 4000`` us: strictly increasing, never zero.
+
+Companion devices (the ToF sensor and the gear servo of ``qr01 fly --devices sim``) are served
+from the same loop over the loopback transport of :mod:`qr01.hw.devices`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import signal
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from qr01.config import VehicleConfig, load_config
+from qr01.hw.devices import DEVICES_PORT, MAX_DATAGRAM
+from qr01.hw.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from qr01.sim.judge import PhysicsJudge
+from qr01.sim.model import RAY_GEOMGROUP
+from qr01.sim.px4_airframe import command_to_thrust_n
+from qr01.sim.sensors import BaroModel, GpsModel, ImuModel, MagModel, enu_to_geodetic, flu_to_frd
+from qr01.sim.simulator import Simulator
+from qr01.sim.world import Scenario, ScenarioError, parse_planes, thesis_world
+
+SIMULATOR_TCP_PORT = 4560  # PX4: simulator_tcp_port = 4560 + px4_instance (px4-rc.mavlinksim)
+# HIL_SENSOR.fields_updated bits, as PX4's SimulatorMavlink.hpp SensorSource reads them
+FIELDS_ACCEL = 0b111
+FIELDS_GYRO = 0b111000
+FIELDS_MAG = 0b111000000
+FIELDS_BARO = 0b1101000000000  # abs_pressure (9), pressure_alt (11), temperature (12)
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+SIM_SYSID, SIM_COMPID = 1, 200  # what Gazebo's plugin uses
+GPS_FIX_3D = 3
+GRAVITY_STD = 9.80665  # for HIL_STATE_QUATERNION's mG
+UTC_START_US = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: GPS time at t = 0, fixed
+
+
+class BridgeError(RuntimeError):
+    """The bridge cannot go on (no PX4 connected, bad rates); the message says why."""
+
+
+# ------------------------------------------------------------------------------ devices
+
+
+class LoopbackDevices:
+    """The ToF sensor and servo of the simulated vehicle on the loopback device transport.
+
+    Same protocol as ``qr01 sim serve`` (docs/onboard.md, :class:`qr01.hw.devices.SimDevices`
+    is the client): UDP on 127.0.0.1, one JSON object per datagram; the client sends
+    ``{"servo_rad": x, ...}`` (its first datagram teaches the server its address), the server
+    sends ``{"tof": {"distance_mm": [...], "target_status": [...], "timestamp_s": t}}``.
+    Other keys a client sends are kept in :attr:`telemetry`.
+
+    Parameters
+    ----------
+    sim : Simulator
+    port : int
+        UDP port to bind on 127.0.0.1 (0: any free port, see :attr:`port`).
+    """
+
+    def __init__(self, sim: Simulator, port: int = DEVICES_PORT):
+        self.sim = sim
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.setblocking(False)
+        self.port: int = self.sock.getsockname()[1]
+        self.client: tuple[str, int] | None = None
+        self.telemetry: dict[str, Any] = {}
+        self.servo_commands = 0
+        self.frames_sent = 0
+
+    def poll(self) -> None:
+        """Apply every servo command that has arrived."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, OSError):
+                return
+            self.client = addr
+            try:
+                msg = json.loads(data)
+            except ValueError:
+                continue
+            if isinstance(msg, dict):
+                if isinstance(msg.get("servo_rad"), int | float):
+                    self.sim.set_servo_target(float(msg["servo_rad"]))
+                    self.servo_commands += 1
+                self.telemetry.update({k: v for k, v in msg.items() if k != "servo_rad"})
+
+    def send_frame(self) -> None:
+        """Cast the ToF zones now and send the frame to the client, if one has spoken."""
+        if self.client is None:
+            return
+        f = self.sim.read_tof()
+        payload = {
+            "tof": {
+                "distance_mm": f.distance_mm.tolist(),
+                "target_status": f.target_status.tolist(),
+                "timestamp_s": f.timestamp_s,
+            }
+        }
+        try:
+            self.sock.sendto(json.dumps(payload).encode(), self.client)
+            self.frames_sent += 1
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+# ------------------------------------------------------------------------------ bridge
+
+
+@dataclass
+class BridgeStats:
+    """Counters of a session (sensor ticks are HIL_SENSOR messages).
+
+    Attributes
+    ----------
+    ticks : int
+        HIL_SENSOR messages sent = sensor periods simulated.
+    answered : int
+        Ticks whose own HIL_ACTUATOR_CONTROLS (time_usec >= the sensor's) came before the
+        physics advanced.
+    missed : int
+        Lockstep ticks that advanced after ``answer_timeout_s`` without an answer.
+    free_run : int
+        Unanswered ticks before PX4's first answer (not waited for).
+    actuator_msgs : int
+        Every HIL_ACTUATOR_CONTROLS received, late ones included.
+    first_answer_tick : int or None
+        The tick during which PX4's first HIL_ACTUATOR_CONTROLS arrived; lockstep from the
+        next one on.
+    gps, mag, baro, state_quaternion, distance : int
+        Messages or fields sent.
+    """
+
+    ticks: int = 0
+    answered: int = 0
+    missed: int = 0
+    free_run: int = 0
+    actuator_msgs: int = 0
+    first_answer_tick: int | None = None
+    gps: int = 0
+    mag: int = 0
+    baro: int = 0
+    state_quaternion: int = 0
+    distance: int = 0
+    max_answer_wait_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one :meth:`Px4Bridge.step_once` did.
+
+    Attributes
+    ----------
+    time_usec : int
+        The HIL_SENSOR time of the state the tick started from.
+    fields_updated : int
+        Its ``fields_updated`` bits.
+    gps : bool
+        Whether a HIL_GPS went out with it.
+    answered : bool
+        Whether PX4's answer to it arrived before the physics advanced.
+    lockstep : bool
+        Whether the tick waited for the answer (False before PX4's first one).
+    connected : bool
+        False when PX4 has closed the connection (the tick did not advance).
+    """
+
+    time_usec: int
+    fields_updated: int
+    gps: bool
+    answered: bool
+    lockstep: bool
+    connected: bool = True
+
+
+class _Every:
+    """A rate in integer microseconds of sensor time: due on the first tick at or after each
+    multiple of the period, so the long-run rate is exact (100 Hz on a 4 ms tick alternates
+    8 and 12 ms)."""
+
+    def __init__(self, hz: float):
+        self.period_us = round(1e6 / hz)
+        self.next_us: int | None = None  # the first tick asked is due and sets the phase
+
+    def due(self, t_us: int) -> bool:
+        if self.next_us is not None and t_us < self.next_us:
+            return False
+        self.next_us = (t_us if self.next_us is None else self.next_us) + self.period_us
+        if self.next_us <= t_us:  # fell behind by more than a period: resynchronise
+            self.next_us = t_us + self.period_us
+        return True
+
+
+@dataclass
+class _Link:
+    sock: socket.socket
+    mav: Any
+    peer: tuple[str, int]
+    buffer: list[Any] = field(default_factory=list)
+
+
+class _SocketWriter:
+    """The file-like object pymavlink writes encoded messages to."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+
+    def write(self, data: bytes) -> None:
+        self.sock.sendall(data)
+
+
+class Px4Bridge:
+    """The QR01 simulation behind PX4 SITL's simulator interface.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+        Vehicle; ``cfg.px4`` gives the home position, magnetic field, rates and noise.
+    scenario : Scenario
+        World and seed; ``scenario.seed`` also seeds the sensor noise.
+    host : str
+        Address the TCP server binds (default loopback only).
+    port : int
+        TCP port (PX4 instance 0 connects to 4560; 0 picks a free port, see :attr:`port`).
+    devices_port : int or None
+        UDP port of the loopback device transport (ToF out, servo in); None: no devices.
+    speed : float or None
+        Simulated seconds per wall second once in lockstep (None: as fast as PX4 answers).
+        Before PX4's first answer the bridge always runs at ``speed or 1`` x real time.
+    answer_timeout_s : float or None
+        Wall time a lockstep tick waits for PX4's answer before advancing without it (None:
+        wait forever).
+    rotor_outputs : tuple of 4 int
+        For QR01 rotor i, the index into HIL_ACTUATOR_CONTROLS.controls that drives it. The
+        identity fits the generated airframe (and PX4's own SITL quads): output n-1 is Motor n
+        = CA_ROTOR(n-1) = QR01 rotor n.
+    distance_sensor : bool
+        Also send DISTANCE_SENSOR (downward, one ray from the ToF position along body -z) at
+        the ToF rate.
+    gear : {"linkage", "kinematic"}, optional
+    """
+
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        scenario: Scenario,
+        *,
+        host: str = "127.0.0.1",
+        port: int = SIMULATOR_TCP_PORT,
+        devices_port: int | None = DEVICES_PORT,
+        speed: float | None = 1.0,
+        answer_timeout_s: float | None = 1.0,
+        rotor_outputs: tuple[int, int, int, int] = (0, 1, 2, 3),
+        distance_sensor: bool = False,
+        gear: str | None = None,
+    ):
+        if speed is not None and not (0.05 <= speed <= 100.0):
+            raise ValueError(f"speed must be in [0.05, 100] or None, got {speed}")
+        if sorted(rotor_outputs) != sorted(set(rotor_outputs)) or len(rotor_outputs) != 4:
+            raise ValueError(f"rotor_outputs must be 4 distinct indices, got {rotor_outputs}")
+        if not all(0 <= i < 16 for i in rotor_outputs):
+            raise ValueError(f"rotor_outputs must be in [0, 15], got {rotor_outputs}")
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self._mavlink = mavlink
+        self.cfg, self.scenario = cfg, scenario
+        self.speed, self.answer_timeout_s = speed, answer_timeout_s
+        self.rotor_outputs = tuple(rotor_outputs)
+        self.sim = Simulator(cfg, scenario, gear)  # type: ignore[arg-type]
+        self.judge = PhysicsJudge(scenario, min_rest_s=0.5 * cfg.mission.rest_s)
+        px4 = cfg.px4
+        self.period_us = round(1e6 / px4.sensor_hz)
+        steps = self.period_us * 1e-6 / self.sim.timestep_s
+        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise BridgeError(
+                f"px4.sensor_hz ({px4.sensor_hz}) must make a sensor period that is a whole "
+                f"number of physics steps ({self.sim.timestep_s} s)"
+            )
+        self.steps_per_tick = round(steps)
+        self.dt_s = self.period_us * 1e-6
+        self._rates = {
+            "gps": _Every(px4.gps_hz),
+            "mag": _Every(px4.mag_hz),
+            "baro": _Every(px4.baro_hz),
+            "tof": _Every(cfg.tof.rate_hz),
+        }
+        self._state_q: _Every | None = None  # HIL_STATE_QUATERNION once PX4 asks for it
+        # one generator per sensor, all from the scenario's seed
+        rngs = np.random.default_rng([scenario.seed, SIMULATOR_TCP_PORT]).spawn(4)
+        on = px4.noise.enabled
+        self.imu = ImuModel(px4.noise, rngs[0], on)
+        self.mag = MagModel(px4, rngs[1], on)
+        self.baro = BaroModel(px4.noise, rngs[2], self.gravity_mps2, on)
+        self.gps = GpsModel(px4, rngs[3], on)
+        self._last_mag = np.zeros(3)
+        self._last_baro = self.baro.measure(px4.home_alt_m, self.dt_s)
+        self._mag_last_us = self._baro_last_us = 0
+        d = self.sim.data
+        self._accel = d.sensor("accel").data
+        self._gyro = d.sensor("gyro").data
+        self._base = d.body("base")
+        self._tof_site = d.site("tof")
+        self._base_id = self.sim.model.body("base").id
+        self.distance_sensor = distance_sensor
+        self.stats = BridgeStats()
+        self.controls: NDArray[np.float64] = np.zeros(16)
+        self.px4_armed = False
+        self._answered_us = -1
+        self._lockstep = False
+        self._tick = 0
+        self._stop = False
+        self._link: _Link | None = None
+        self._t0_wall: float | None = None
+        self._sim_t0 = 0.0
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind((host, port))
+        self.server.listen(1)
+        self.port: int = self.server.getsockname()[1]
+        self.devices = LoopbackDevices(self.sim, devices_port) if devices_port is not None else None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def gravity_mps2(self) -> float:
+        """Magnitude of the model's gravity (m/s^2)."""
+        return float(np.linalg.norm(self.sim.model.opt.gravity))
+
+    @property
+    def time_usec(self) -> int:
+        """HIL_SENSOR time of the current state (us): one period after the simulator's."""
+        return (self._tick + 1) * self.period_us
+
+    @property
+    def connected(self) -> bool:
+        """Whether PX4 is connected."""
+        return self._link is not None
+
+    @property
+    def lockstep(self) -> bool:
+        """Whether PX4 has answered once, so every tick now waits for its answer."""
+        return self._lockstep
+
+    # ------------------------------------------------------------------ connection
+    def wait_for_px4(self, timeout_s: float | None = None) -> bool:
+        """Accept PX4's TCP connection; False if none came within ``timeout_s`` (s)."""
+        ready, _, _ = select.select([self.server], [], [], timeout_s)
+        if not ready:
+            return False
+        sock, peer = self.server.accept()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        mav = self._mavlink.MAVLink(
+            _SocketWriter(sock), srcSystem=SIM_SYSID, srcComponent=SIM_COMPID
+        )
+        mav.robust_parsing = True
+        self._link = _Link(sock, mav, peer)
+        return True
+
+    def _drop_link(self) -> None:
+        if self._link is not None:
+            try:
+                self._link.sock.close()
+            except OSError:
+                pass
+        self._link = None
+
+    def _receive(self, timeout_s: float) -> None:
+        """Read what PX4 has sent within ``timeout_s`` (0: only what is there)."""
+        link = self._link
+        if link is None:
+            return
+        ready, _, _ = select.select([link.sock], [], [], max(timeout_s, 0.0))
+        while ready:
+            try:
+                data = link.sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self._drop_link()
+                return
+            if not data:
+                self._drop_link()
+                return
+            for msg in link.mav.parse_buffer(data) or []:
+                self._handle(msg)
+            ready, _, _ = select.select([link.sock], [], [], 0.0)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "HIL_ACTUATOR_CONTROLS":
+            self.stats.actuator_msgs += 1
+            self.controls = np.asarray(msg.controls, dtype=float)
+            self.px4_armed = bool(msg.mode & MAV_MODE_FLAG_SAFETY_ARMED)
+            self._answered_us = max(self._answered_us, int(msg.time_usec))
+        elif kind == "COMMAND_LONG":
+            m = self._mavlink
+            if (
+                msg.command == m.MAV_CMD_SET_MESSAGE_INTERVAL
+                and int(msg.param1) == m.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+            ):
+                interval_us = msg.param2
+                self._state_q = _Every(1e6 / interval_us) if interval_us > 0 else None
+
+    # ------------------------------------------------------------------ sensors out
+    def _send(self, fn: str, *args: Any) -> bool:
+        link = self._link
+        if link is None:
+            return False
+        try:
+            getattr(link.mav, fn)(*args)
+            return True
+        except OSError:
+            self._drop_link()
+            return False
+
+    def _send_sensors(self, t_us: int, tof_due: bool) -> tuple[int, bool]:
+        m, d = self.sim.model, self.sim.data
+        mujoco.mj_forward(m, d)  # sensors at this instant, not at the last step's start
+        accel, gyro = self.imu.measure(flu_to_frd(self._accel), flu_to_frd(self._gyro), self.dt_s)
+        fields = FIELDS_ACCEL | FIELDS_GYRO
+        rot = self._base.xmat.reshape(3, 3)
+        if self._rates["mag"].due(t_us):
+            dt = (t_us - self._mag_last_us) * 1e-6 if self._mag_last_us else self.dt_s
+            self._last_mag = self.mag.measure(rot, dt)
+            self._mag_last_us = t_us
+            fields |= FIELDS_MAG
+            self.stats.mag += 1
+        alt = self.cfg.px4.home_alt_m + float(self._base.xpos[2])
+        if self._rates["baro"].due(t_us):
+            dt = (t_us - self._baro_last_us) * 1e-6 if self._baro_last_us else self.dt_s
+            self._last_baro = self.baro.measure(alt, dt)
+            self._baro_last_us = t_us
+            fields |= FIELDS_BARO
+            self.stats.baro += 1
+        b, mg = self._last_baro, self._last_mag
+        ok = self._send(
+            "hil_sensor_send",
+            t_us,
+            *(float(v) for v in accel),
+            *(float(v) for v in gyro),
+            *(float(v) for v in mg),
+            b.abs_pressure_hpa,
+            0.0,
+            b.pressure_alt_m,
+            b.temperature_c,
+            fields,
+            0,
+        )
+        pos, vel, quat, rate = self.sim.state_lists()
+        self.gps.propagate(self.dt_s)
+        gps = False
+        if ok and self._rates["gps"].due(t_us):
+            gps = self._send_gps(t_us, pos, vel)
+        if ok and self._state_q is not None and self._state_q.due(t_us):
+            self._send_state_quaternion(t_us, pos, vel, quat, rate)
+        if ok and self.distance_sensor and tof_due:
+            self._send_distance(t_us)
+        return fields, gps
+
+    def _send_gps(self, t_us: int, pos: list[float], vel: list[float]) -> bool:
+        fix = self.gps.measure(pos, vel)
+        v = fix.vel_ned_mps
+        px4 = self.cfg.px4
+        speed = fix.ground_speed_mps
+        cog = round(fix.course_deg * 100.0) % 36000 if speed > 0.01 else 65535
+        ok = self._send(
+            "hil_gps_send",
+            UTC_START_US + t_us,
+            GPS_FIX_3D,
+            round(fix.lat_deg * 1e7),
+            round(fix.lon_deg * 1e7),
+            round(fix.alt_m * 1000.0),
+            min(round(px4.gps_eph_m * 100.0), 65535),
+            min(round(px4.gps_epv_m * 100.0), 65535),
+            min(round(speed * 100.0), 65535),
+            *(_int16(c * 100.0) for c in v),
+            cog,
+            px4.gps_satellites,
+            0,
+            0,
+        )
+        self.stats.gps += int(ok)
+        return ok
+
+    def _send_state_quaternion(
+        self, t_us: int, pos: list[float], vel: list[float], quat: list[float], rate: list[float]
+    ) -> None:
+        px4 = self.cfg.px4
+        lat, lon, alt = enu_to_geodetic(pos, px4.home_lat_deg, px4.home_lon_deg, px4.home_alt_m)
+        q = quat_enu_flu_to_ned_frd(quat)
+        w = flu_to_frd(rate)
+        v = enu_to_ned(vel)
+        acc = enu_to_ned(self.sim.data.qacc[:3]) / GRAVITY_STD * 1000.0
+        airspeed = min(round(float(np.linalg.norm(v)) * 100.0), 65535)
+        ok = self._send(
+            "hil_state_quaternion_send",
+            t_us,
+            [float(c) for c in q],
+            *(float(c) for c in w),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1000.0),
+            *(_int16(c * 100.0) for c in v),
+            airspeed,
+            airspeed,
+            *(_int16(c) for c in acc),
+        )
+        self.stats.state_quaternion += int(ok)
+
+    def _send_distance(self, t_us: int) -> None:
+        """One downward ray from the ToF position along body -z (cm)."""
+        m, d, tof = self.sim.model, self.sim.data, self.cfg.tof
+        down = -self._base.xmat.reshape(3, 3)[:, 2]
+        geom = np.zeros(1, dtype=np.int32)
+        dist = mujoco.mj_ray(m, d, self._tof_site.xpos, down, RAY_GEOMGROUP, 1, self._base_id, geom)
+        lo, hi = round(tof.min_range_m * 100.0), round(tof.max_range_m * 100.0)
+        cm = hi + 1 if dist < 0 else round(dist * 100.0)
+        m_ = self._mavlink
+        ok = self._send(
+            "distance_sensor_send",
+            t_us // 1000,
+            lo,
+            hi,
+            min(cm, 65535),
+            m_.MAV_DISTANCE_SENSOR_LASER,
+            0,
+            m_.MAV_SENSOR_ROTATION_PITCH_270,
+            0,
+        )
+        self.stats.distance += int(ok)
+
+    # ------------------------------------------------------------------ stepping
+    def rotor_thrusts_n(self) -> NDArray[np.float64]:
+        """Rotor thrust commands (N) from PX4's last controls; zero while PX4 is disarmed."""
+        if not self.px4_armed:
+            return np.zeros(4)
+        u = self.controls[list(self.rotor_outputs)]
+        return command_to_thrust_n(self.cfg.propulsion, u)
+
+    def step_once(self) -> Tick:
+        """One sensor period: send the sensors, take PX4's answer, serve the devices, advance
+        the physics by one period.
+
+        Raises
+        ------
+        BridgeError
+            When PX4 is not connected (call :meth:`wait_for_px4` first).
+        """
+        if self._link is None:
+            raise BridgeError("PX4 is not connected: call wait_for_px4() first")
+        if self._t0_wall is None:
+            self._t0_wall, self._sim_t0 = time.monotonic(), self.sim.time_s
+        t_us = self.time_usec
+        tof_due = self._rates["tof"].due(t_us)
+        fields, gps = self._send_sensors(t_us, tof_due)
+        lockstep = self._lockstep
+        answered = self._await_answer(t_us, lockstep)
+        if self._link is None:
+            return Tick(t_us, fields, gps, answered, lockstep, connected=False)
+        s = self.stats
+        s.ticks += 1
+        if answered:
+            s.answered += 1
+        elif lockstep:
+            s.missed += 1
+        else:
+            s.free_run += 1
+        if not self._lockstep and s.actuator_msgs > 0:
+            # PX4's controllers run: from the next tick on, wait for every answer (Gazebo's
+            # received_first_actuator_)
+            self._lockstep = True
+            s.first_answer_tick = self._tick
+        self.sim.set_rotor_thrusts(self.rotor_thrusts_n())
+        if self.devices is not None:
+            self.devices.poll()
+        if tof_due and self.devices is not None:
+            self.devices.send_frame()
+        if self._tick % max(1, round(0.02 / self.dt_s)) == 0:
+            self.judge.observe(self.sim, self.px4_armed)
+        self.sim.step(self.steps_per_tick)
+        self._tick += 1
+        self._pace()
+        return Tick(t_us, fields, gps, answered, lockstep)
+
+    def _await_answer(self, t_us: int, block: bool) -> bool:
+        if not block:
+            self._receive(0.0)
+            return self._answered_us >= t_us
+        start = time.monotonic()
+        deadline = None if self.answer_timeout_s is None else start + self.answer_timeout_s
+        while self._answered_us < t_us and self._link is not None and not self._stop:
+            wait = 0.1 if deadline is None else min(0.1, deadline - time.monotonic())
+            if wait <= 0.0:
+                break
+            self._receive(wait)
+        waited = time.monotonic() - start
+        self.stats.max_answer_wait_s = max(self.stats.max_answer_wait_s, waited)
+        return self._answered_us >= t_us
+
+    def _pace(self) -> None:
+        speed = self.speed if self._lockstep else (self.speed or 1.0)
+        if speed is None or self._t0_wall is None:
+            return
+        ahead = (self.sim.time_s - self._sim_t0) / speed - (time.monotonic() - self._t0_wall)
+        if ahead > 0.002:
+            time.sleep(ahead)
+
+    # ------------------------------------------------------------------ session
+    def stop(self) -> None:
+        """Ask :meth:`run` to return after the current tick (thread-safe)."""
+        self._stop = True
+
+    def run(self, max_time_s: float = 3600.0, connect_timeout_s: float | None = None) -> dict:
+        """Wait for PX4, then step until PX4 disconnects, :meth:`stop`, a signal, or
+        ``max_time_s`` of simulated time; return :meth:`summary`."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: self.stop())
+        if self._link is None and not self.wait_for_px4(connect_timeout_s):
+            raise BridgeError(f"PX4 did not connect to TCP port {self.port}")
+        while not self._stop and self.sim.time_s < max_time_s:
+            if not self.step_once().connected:
+                break
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        """Counters, rates and the physics' verdict on each plane."""
+        s = self.stats
+        landings = []
+        for i, plane in enumerate(self.scenario.planes):
+            v = self.judge.verdict(i)
+            landings.append(
+                {
+                    "slope_deg": plane.slope_deg,
+                    "aspect_deg": plane.aspect_deg % 360.0,
+                    "landed": v.landed,
+                    "failure": v.failure,
+                    "pads_in_contact": list(v.pads_in_contact),
+                    "tilt_at_rest_deg": v.tilt_at_rest_deg,
+                }
+            )
+        wall = time.monotonic() - self._t0_wall if self._t0_wall is not None else 0.0
+        return {
+            "sim_time_s": self.sim.time_s,
+            "wall_time_s": wall,
+            "real_time_factor": self.sim.time_s / wall if wall > 0 else None,
+            "ticks": s.ticks,
+            "answered": s.answered,
+            "missed": s.missed,
+            "free_run": s.free_run,
+            "first_answer_tick": s.first_answer_tick,
+            "actuator_msgs": s.actuator_msgs,
+            "gps_msgs": s.gps,
+            "max_answer_wait_s": s.max_answer_wait_s,
+            "px4_armed": self.px4_armed,
+            "landings": landings,
+        }
+
+    def close(self) -> None:
+        """Close the PX4 connection, the server and the device socket."""
+        self._drop_link()
+        self.server.close()
+        if self.devices is not None:
+            self.devices.close()
+
+
+def _int16(x: float) -> int:
+    return max(-32768, min(32767, round(float(x))))
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of the bridge command (for the integrator's ``qr01 sim px4``)."""
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (loopback)")
+    parser.add_argument("--port", type=int, default=SIMULATOR_TCP_PORT, help="PX4's TCP port")
+    parser.add_argument(
+        "--devices-port", type=int, default=DEVICES_PORT, help="loopback UDP port for ToF/servo"
+    )
+    parser.add_argument("--planes", default=None, help='"SLOPE:ASPECT,..." (default: thesis world)')
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gear", choices=("linkage", "kinematic"), default=None)
+    parser.add_argument("--speed", type=float, default=1.0, help="sim s per wall s; 0: max")
+    parser.add_argument("--distance-sensor", action="store_true", help="send DISTANCE_SENSOR")
+    parser.add_argument("--max-time-s", type=float, default=3600.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m qr01.sim.px4_bridge``: serve one PX4 SITL session, print the summary."""
+    parser = argparse.ArgumentParser(description="MuJoCo as PX4 SITL's simulator (TCP 4560)")
+    parser.add_argument("--config", default=None, help="vehicle TOML")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    cfg = load_config(args.config)
+    try:
+        scenario = (
+            thesis_world(args.seed)
+            if args.planes is None
+            else Scenario(planes=parse_planes(args.planes), seed=args.seed)
+        )
+        bridge = Px4Bridge(
+            cfg,
+            scenario,
+            host=args.host,
+            port=args.port,
+            devices_port=args.devices_port,
+            speed=args.speed if args.speed > 0 else None,
+            distance_sensor=args.distance_sensor,
+            gear=args.gear,
+        )
+    except (ScenarioError, ValueError, OSError, BridgeError) as err:
+        print(f"error: {err}")
+        return 2
+    print(
+        f"waiting for PX4 on tcp {args.host}:{bridge.port}; devices on udp 127.0.0.1:"
+        f"{args.devices_port}",
+        flush=True,
+    )
+    try:
+        summary = bridge.run(args.max_time_s)
+    finally:
+        bridge.close()
+    print(json.dumps(summary, indent=2, default=_json_default))
+    return 0
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    return str(x)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
