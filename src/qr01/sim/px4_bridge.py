@@ -9,7 +9,7 @@ the simulator on port 4560 + instance and then, in lockstep,
   ``pwm_out_sim``, motors in [0, 1], all zero while disarmed; ``mode`` bit 7 = armed;
   ``flags`` bit 0 = lockstep). It also answers while disarmed, but not before its
   controllers have started: the startup script waits for the first HIL_SENSOR, then starts
-  the modules, so the first answers come a few hundred sensor ticks later;
+  the modules (with PX4 main 02e73e3 the first answer came on tick 17-23, 70-90 ms);
 - reads HIL_GPS, DISTANCE_SENSOR (and others) whenever they come;
 - asks for HIL_STATE_QUATERNION (ground truth for its log) with MAV_CMD_SET_MESSAGE_INTERVAL.
 
