@@ -16,7 +16,7 @@ from qr01.sim.px4_airframe import (
     thrust_model_factor,
     write_airframe,
 )
-from qr01.sim.world import Scenario
+from qr01.world import Scenario
 
 G = 9.81
 

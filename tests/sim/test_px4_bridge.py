@@ -23,7 +23,7 @@ from qr01.sim.px4_bridge import (
     BridgeError,
     Px4Bridge,
 )
-from qr01.sim.world import Scenario
+from qr01.world import Scenario
 
 sys.path.insert(0, str(Path(__file__).parent))
 from conftest import free_udp_port
@@ -144,7 +144,7 @@ def test_disconnect_ends_the_session(session):
     _run(bridge, 0.02)
     peer.close()
     summary = bridge.run(max_time_s=10.0)
-    assert summary["ticks"] < 50 and not bridge.connected
+    assert summary["bridge"]["ticks"] < 50 and not bridge.connected
 
 
 # ------------------------------------------------------------------------------ units, frames

@@ -36,6 +36,11 @@ def frd_to_flu(v: ArrayLike) -> NDArray[np.float64]:
     return FLU_FROM_FRD @ np.asarray(v, dtype=float)
 
 
+def flu_to_frd(v: ArrayLike) -> NDArray[np.float64]:
+    """Body vector (rates, specific force, positions), FLU -> FRD, shape (3,)."""
+    return FLU_FROM_FRD @ np.asarray(v, dtype=float)  # the matrix is its own inverse
+
+
 def _quat(r: NDArray) -> NDArray:
     return np.array(quat_from_matrix(r))
 

@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from qr01.config import VehicleConfig, load_config
 from qr01.config.schema import PropulsionConfig
 from qr01.control.flight import Airframe
-from qr01.sim.sensors import flu_to_frd
+from qr01.hw.frames import flu_to_frd
 
 DEFAULT_AUTOSTART_ID = 10250
 DEFAULT_MODEL_NAME = "qr01_qav250"
@@ -140,7 +140,7 @@ def vehicle_airframe(cfg: VehicleConfig) -> Airframe:
     """Mass, inertia and rotor arms about the centre of mass, from the MuJoCo model built from
     ``cfg`` at rest with the servo centred (as :func:`qr01.sim.simulator.airframe_of`)."""
     from qr01.sim.simulator import Simulator, airframe_of
-    from qr01.sim.world import Scenario
+    from qr01.world import Scenario
 
     return airframe_of(Simulator(cfg, Scenario(planes=(), tof_noise=False)))
 

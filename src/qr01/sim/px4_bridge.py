@@ -39,9 +39,6 @@ from the same loop over the loopback transport of :mod:`qr01.hw.devices`.
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import os
 import select
 import signal
@@ -55,15 +52,17 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from qr01.config import VehicleConfig, load_config
-from qr01.hw.devices import DEVICES_PORT, MAX_DATAGRAM
-from qr01.hw.frames import enu_to_ned, quat_enu_flu_to_ned_frd
+from qr01.config import VehicleConfig
+from qr01.hw.devices import DEVICES_PORT
+from qr01.hw.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
+from qr01.log.summary import build_summary
+from qr01.sim.device_server import DeviceServer
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import RAY_GEOMGROUP
 from qr01.sim.px4_airframe import command_to_thrust_n
-from qr01.sim.sensors import BaroModel, GpsModel, ImuModel, MagModel, enu_to_geodetic, flu_to_frd
+from qr01.sim.sensors import BaroModel, GpsModel, ImuModel, MagModel, enu_to_geodetic
 from qr01.sim.simulator import Simulator
-from qr01.sim.world import Scenario, ScenarioError, parse_planes, thesis_world
+from qr01.world import Scenario
 
 SIMULATOR_TCP_PORT = 4560  # PX4: simulator_tcp_port = 4560 + px4_instance (px4-rc.mavlinksim)
 # HIL_SENSOR.fields_updated bits, as PX4's SimulatorMavlink.hpp SensorSource reads them
@@ -83,73 +82,6 @@ class BridgeError(RuntimeError):
 
 
 # ------------------------------------------------------------------------------ devices
-
-
-class LoopbackDevices:
-    """The ToF sensor and servo of the simulated vehicle on the loopback device transport.
-
-    Same protocol as ``qr01 sim serve`` (docs/onboard.md, :class:`qr01.hw.devices.SimDevices`
-    is the client): UDP on 127.0.0.1, one JSON object per datagram; the client sends
-    ``{"servo_rad": x, ...}`` (its first datagram teaches the server its address), the server
-    sends ``{"tof": {"distance_mm": [...], "target_status": [...], "timestamp_s": t}}``.
-    Other keys a client sends are kept in :attr:`telemetry`.
-
-    Parameters
-    ----------
-    sim : Simulator
-    port : int
-        UDP port to bind on 127.0.0.1 (0: any free port, see :attr:`port`).
-    """
-
-    def __init__(self, sim: Simulator, port: int = DEVICES_PORT):
-        self.sim = sim
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.setblocking(False)
-        self.port: int = self.sock.getsockname()[1]
-        self.client: tuple[str, int] | None = None
-        self.telemetry: dict[str, Any] = {}
-        self.servo_commands = 0
-        self.frames_sent = 0
-
-    def poll(self) -> None:
-        """Apply every servo command that has arrived."""
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, OSError):
-                return
-            self.client = addr
-            try:
-                msg = json.loads(data)
-            except ValueError:
-                continue
-            if isinstance(msg, dict):
-                if isinstance(msg.get("servo_rad"), int | float):
-                    self.sim.set_servo_target(float(msg["servo_rad"]))
-                    self.servo_commands += 1
-                self.telemetry.update({k: v for k, v in msg.items() if k != "servo_rad"})
-
-    def send_frame(self) -> None:
-        """Cast the ToF zones now and send the frame to the client, if one has spoken."""
-        if self.client is None:
-            return
-        f = self.sim.read_tof()
-        payload = {
-            "tof": {
-                "distance_mm": f.distance_mm.tolist(),
-                "target_status": f.target_status.tolist(),
-                "timestamp_s": f.timestamp_s,
-            }
-        }
-        try:
-            self.sock.sendto(json.dumps(payload).encode(), self.client)
-            self.frames_sent += 1
-        except OSError:
-            pass
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 # ------------------------------------------------------------------------------ bridge
@@ -316,7 +248,7 @@ class Px4Bridge:
         self.speed, self.answer_timeout_s = speed, answer_timeout_s
         self.rotor_outputs = tuple(rotor_outputs)
         self.sim = Simulator(cfg, scenario, gear)  # type: ignore[arg-type]
-        self.judge = PhysicsJudge(scenario, min_rest_s=0.5 * cfg.mission.rest_s)
+        self.judge = PhysicsJudge(cfg, scenario)
         px4 = cfg.px4
         self.period_us = round(1e6 / px4.sensor_hz)
         steps = self.period_us * 1e-6 / self.sim.timestep_s
@@ -366,7 +298,11 @@ class Px4Bridge:
         self.server.bind((host, port))
         self.server.listen(1)
         self.port: int = self.server.getsockname()[1]
-        self.devices = LoopbackDevices(self.sim, devices_port) if devices_port is not None else None
+        self.devices = (
+            DeviceServer(self.sim, devices_port, len(scenario.planes))
+            if devices_port is not None
+            else None
+        )
 
     # ------------------------------------------------------------------ properties
     @property
@@ -623,8 +559,8 @@ class Px4Bridge:
             self.devices.poll()
         if tof_due and self.devices is not None:
             self.devices.send_frame()
-        if self._tick % max(1, round(0.02 / self.dt_s)) == 0:
-            self.judge.observe(self.sim, self.px4_armed)
+        if self._tick % max(1, round(1.0 / self.cfg.judge.rate_hz / self.dt_s)) == 0:
+            self.judge.observe_sim(self.sim, self.px4_armed)
         self.sim.step(self.steps_per_tick)
         self._tick += 1
         self._pace()
@@ -672,26 +608,25 @@ class Px4Bridge:
         return self.summary()
 
     def summary(self) -> dict[str, Any]:
-        """Counters, rates and the physics' verdict on each plane."""
+        """The physics' verdict on each plane in the format of ``qr01 simulate``'s summary,
+        joined with the mission record ``qr01 fly`` sends over the device channel, plus the
+        lockstep counters under ``"bridge"``."""
         s = self.stats
-        landings = []
-        for i, plane in enumerate(self.scenario.planes):
-            v = self.judge.verdict(i)
-            landings.append(
-                {
-                    "slope_deg": plane.slope_deg,
-                    "aspect_deg": plane.aspect_deg % 360.0,
-                    "landed": v.landed,
-                    "failure": v.failure,
-                    "pads_in_contact": list(v.pads_in_contact),
-                    "tilt_at_rest_deg": v.tilt_at_rest_deg,
-                }
-            )
+        attempts = self.devices.attempts if self.devices is not None else [None] * len(
+            self.scenario.planes
+        )
+        landings = self.judge.outcomes(self.cfg, self.scenario.planes, attempts)
         wall = time.monotonic() - self._t0_wall if self._t0_wall is not None else 0.0
-        return {
-            "sim_time_s": self.sim.time_s,
-            "wall_time_s": wall,
-            "real_time_factor": self.sim.time_s / wall if wall > 0 else None,
+        out = build_summary(
+            landings,
+            source="sim px4",
+            gear=self.sim.gear,
+            seed=self.scenario.seed,
+            sim_time_s=self.sim.time_s,
+            wall_time_s=wall,
+            interrupted=self._stop,
+        )
+        out["bridge"] = {
             "ticks": s.ticks,
             "answered": s.answered,
             "missed": s.missed,
@@ -701,8 +636,8 @@ class Px4Bridge:
             "gps_msgs": s.gps,
             "max_answer_wait_s": s.max_answer_wait_s,
             "px4_armed": self.px4_armed,
-            "landings": landings,
         }
+        return out
 
     def close(self) -> None:
         """Close the PX4 connection, the server and the device socket."""
@@ -714,72 +649,3 @@ class Px4Bridge:
 
 def _int16(x: float) -> int:
     return max(-32768, min(32767, round(float(x))))
-
-
-# ------------------------------------------------------------------------------ CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of the bridge command (for the integrator's ``qr01 sim px4``)."""
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (loopback)")
-    parser.add_argument("--port", type=int, default=SIMULATOR_TCP_PORT, help="PX4's TCP port")
-    parser.add_argument(
-        "--devices-port", type=int, default=DEVICES_PORT, help="loopback UDP port for ToF/servo"
-    )
-    parser.add_argument("--planes", default=None, help='"SLOPE:ASPECT,..." (default: thesis world)')
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gear", choices=("linkage", "kinematic"), default=None)
-    parser.add_argument("--speed", type=float, default=1.0, help="sim s per wall s; 0: max")
-    parser.add_argument("--distance-sensor", action="store_true", help="send DISTANCE_SENSOR")
-    parser.add_argument("--max-time-s", type=float, default=3600.0)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m qr01.sim.px4_bridge``: serve one PX4 SITL session, print the summary."""
-    parser = argparse.ArgumentParser(description="MuJoCo as PX4 SITL's simulator (TCP 4560)")
-    parser.add_argument("--config", default=None, help="vehicle TOML")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    cfg = load_config(args.config)
-    try:
-        scenario = (
-            thesis_world(args.seed)
-            if args.planes is None
-            else Scenario(planes=parse_planes(args.planes), seed=args.seed)
-        )
-        bridge = Px4Bridge(
-            cfg,
-            scenario,
-            host=args.host,
-            port=args.port,
-            devices_port=args.devices_port,
-            speed=args.speed if args.speed > 0 else None,
-            distance_sensor=args.distance_sensor,
-            gear=args.gear,
-        )
-    except (ScenarioError, ValueError, OSError, BridgeError) as err:
-        print(f"error: {err}")
-        return 2
-    print(
-        f"waiting for PX4 on tcp {args.host}:{bridge.port}; devices on udp 127.0.0.1:"
-        f"{args.devices_port}",
-        flush=True,
-    )
-    try:
-        summary = bridge.run(args.max_time_s)
-    finally:
-        bridge.close()
-    print(json.dumps(summary, indent=2, default=_json_default))
-    return 0
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, float) and math.isnan(x):
-        return None
-    return str(x)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qr01.config.schema import Px4Config, Px4SensorNoise
-from qr01.hw.frames import ENU_FROM_NED, FLU_FROM_FRD, enu_to_ned
+from qr01.hw.frames import ENU_FROM_NED, enu_to_ned, flu_to_frd
 
 # PX4's own Earth radius (lib/geo, CONSTANTS_RADIUS_OF_EARTH), so PX4's local frame projects
 # back onto ours exactly. (Gazebo Classic uses 6353 km here.)
@@ -39,11 +39,6 @@ PRESSURE_MSL_PA = 101325.0
 LAPSE_RATE_K_PER_M = 0.0065
 AIR_DENSITY_MSL_KG_M3 = 1.225
 ABSOLUTE_ZERO_C = -273.15
-
-
-def flu_to_frd(v: ArrayLike) -> NDArray[np.float64]:
-    """Body vector, FLU -> FRD, shape (3,). ``FLU_FROM_FRD`` is its own inverse (hw.frames)."""
-    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
 
 
 # ------------------------------------------------------------------------------ processes

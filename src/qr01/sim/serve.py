@@ -19,17 +19,15 @@ The simulated ToF frames and the servo travel over the loopback transport of
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
-import socket
 import time
 from typing import Any
 
 from qr01.config import VehicleConfig
 from qr01.control.autopilot import Autopilot, Mode
-from qr01.hw.devices import DEVICES_PORT, MAX_DATAGRAM
+from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.frames import enu_to_ned, ned_to_enu, quat_enu_flu_to_ned_frd, yaw_ned_to_enu
 from qr01.hw.mavlink_link import (
     PX4_MAIN_MODE_AUTO,
@@ -41,6 +39,7 @@ from qr01.hw.mavlink_link import (
 )
 from qr01.log.summary import build_summary
 from qr01.ports import PositionSetpoint
+from qr01.sim.device_server import DeviceServer
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
@@ -98,14 +97,9 @@ class Px4SimServer:
         self.conn = mavutil.mavlink_connection(
             url, source_system=PX4_SYSID, source_component=PX4_COMPID
         )
-        self.dev = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.dev.bind(("127.0.0.1", devices_port))
-        self.dev.setblocking(False)
-        self.dev_client: tuple[str, int] | None = None
+        self.devices = DeviceServer(self.sim, devices_port, len(scenario.planes))
         self.client_timeout_s = client_timeout_s
         self.client_seen_wall: float | None = None
-        # the client mission's record per plane, as the device channel last carried it
-        self.attempts: list[dict[str, Any] | None] = [None] * len(scenario.planes)
         self._stop = False
         self._t0_wall = time.monotonic()
 
@@ -150,47 +144,6 @@ class Px4SimServer:
             if msg is None:
                 return
             self._handle(msg)
-
-    # ------------------------------------------------------------------ devices
-    def _poll_devices(self) -> None:
-        while True:
-            try:
-                data, addr = self.dev.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, OSError):
-                return
-            self.dev_client = addr
-            try:
-                msg = json.loads(data)
-            except ValueError:
-                continue
-            if isinstance(msg, dict):
-                if isinstance(msg.get("servo_rad"), int | float):
-                    self.sim.set_servo_target(float(msg["servo_rad"]))
-                self._take_attempts(msg.get("attempts"))
-
-    def _take_attempts(self, attempts: Any) -> None:
-        """Keep at most one record per plane (fixed memory whatever the client sends)."""
-        if not isinstance(attempts, list):
-            return
-        for i, a in enumerate(attempts[: len(self.attempts)]):
-            if isinstance(a, dict):
-                self.attempts[i] = a
-
-    def _send_frame(self) -> None:
-        if self.dev_client is None:
-            return
-        f = self.sim.read_tof()
-        payload = {
-            "tof": {
-                "distance_mm": f.distance_mm.tolist(),
-                "target_status": f.target_status.tolist(),
-                "timestamp_s": f.timestamp_s,
-            }
-        }
-        try:
-            self.dev.sendto(json.dumps(payload).encode(), self.dev_client)
-        except OSError:
-            pass
 
     # ------------------------------------------------------------------ MAVLink out
     def _send_heartbeat(self) -> None:
@@ -247,7 +200,7 @@ class Px4SimServer:
         k = 0
         while not self._stop and self.sim.time_s < max_time_s:
             self._poll_mavlink()
-            self._poll_devices()
+            self.devices.poll()
             if k % every["hb"] == 0:
                 self._send_heartbeat()
             if k % every["state"] == 0:
@@ -255,7 +208,7 @@ class Px4SimServer:
             if k % every["sys"] == 0:
                 self._send_sys_state()
             if k % every["tof"] == 0:
-                self._send_frame()
+                self.devices.send_frame()
             if k % every["judge"] == 0:
                 self.judge.observe_sim(self.sim, self.autopilot.armed)
             p, v, q, w = self.sim.state_lists()
@@ -279,7 +232,8 @@ class Px4SimServer:
 
     def summary(self) -> dict[str, Any]:
         """Physics-judged landings, built as ``qr01 simulate`` builds its summary."""
-        landings = self.judge.outcomes(self.cfg, self.scenario.planes, self.attempts)
+        attempts = self.devices.attempts  # the client mission's record, as last sent
+        landings = self.judge.outcomes(self.cfg, self.scenario.planes, attempts)
         return build_summary(
             landings,
             source="sim serve",
@@ -292,4 +246,4 @@ class Px4SimServer:
 
     def close(self) -> None:
         self.conn.close()
-        self.dev.close()
+        self.devices.close()
