@@ -285,6 +285,47 @@ class DesignConfig(_Section):
     target_slope_deg: float = Field(25.0, gt=0.0, lt=90.0)
 
 
+class CameraConfig(_Section):
+    """Downward camera for AprilTag localization (thesis 2.3.3, 2.4.3; docs/localization.md).
+
+    Default: Raspberry Pi Camera Module v2 (Sony IMX219: f = 3.04 mm, 1.12 um pixels,
+    3280 x 2464 active) in its full-field 2x2-binned mode scaled to 640 x 480, so one output
+    pixel spans 3280/640 = 5.125 sensor pixels: fx = fy = 3.04 / (1.12e-3 * 5.125) = 529.6 px.
+    A cropped 640 x 480 mode would see a quarter of the field (fx ~ 1357 px): calibrate.
+    Intrinsics follow OpenCV (pixel centres at integer coordinates, plumb_bob distortion
+    k1, k2, p1, p2, k3). The optical frame is OpenCV's: x right, y down, z along the axis.
+    """
+
+    model: str = "raspberry-pi-camera-v2-imx219"
+    image_width_px: int = Field(640, ge=16, le=8192)
+    image_height_px: int = Field(480, ge=16, le=8192)
+    fx_px: float = Field(529.6, gt=0.0, le=1e5, description="Focal length along x (px).")
+    fy_px: float = Field(529.6, gt=0.0, le=1e5, description="Focal length along y (px).")
+    cx_px: float = Field(319.5, description="Principal point x (px); image centre: (W-1)/2.")
+    cy_px: float = Field(239.5, description="Principal point y (px); image centre: (H-1)/2.")
+    distortion: tuple[float, float, float, float, float] = Field(
+        (0.0, 0.0, 0.0, 0.0, 0.0), description="plumb_bob k1, k2, p1, p2, k3."
+    )
+    position_body_m: Vec3 = Field(
+        (-0.03, 0.0, -0.04), description="Optical centre in body FLU (m), behind the servo."
+    )
+    yaw_deg: float = Field(
+        0.0, ge=-180.0, le=180.0, description="Image top toward body +x at 0; about body z."
+    )
+    tilt_deg: float = Field(
+        0.0, ge=-60.0, le=60.0, description="Optical axis pitched from straight down toward +x."
+    )
+    rate_hz: float = Field(30.0, gt=0.0, le=240.0)
+
+    @model_validator(mode="after")
+    def _principal_point_in_image(self) -> CameraConfig:
+        if not (0.0 <= self.cx_px < self.image_width_px):
+            raise ValueError(f"cx_px ({self.cx_px}) must lie in [0, {self.image_width_px})")
+        if not (0.0 <= self.cy_px < self.image_height_px):
+            raise ValueError(f"cy_px ({self.cy_px}) must lie in [0, {self.image_height_px})")
+        return self
+
+
 class VehicleConfig(_Section):
     """The whole vehicle: what `--config my.toml` loads."""
 
@@ -300,3 +341,4 @@ class VehicleConfig(_Section):
     aero: AeroConfig = AeroConfig()
     sim: SimConfig = SimConfig()
     design: DesignConfig = DesignConfig()
+    camera: CameraConfig = CameraConfig()
