@@ -69,6 +69,20 @@ class CoverageReport:
     def worst(self) -> int:
         return min(self.worst_count)
 
+    def holds_from_m(self) -> float | None:
+        """Lowest checked height from which every checked height has ``need`` tags, or None.
+
+        Between two critical heights the count only grows with height, so when the checked
+        heights include the critical ones (the default) the guarantee holds on the whole
+        interval from this height to the top of the range.
+        """
+        out = None
+        for h, n in sorted(zip(self.heights_m, self.worst_count, strict=True), reverse=True):
+            if n < self.need:
+                break
+            out = h
+        return out
+
     @property
     def worst_height_m(self) -> float:
         return self.heights_m[int(np.argmin(self.worst_count))]
@@ -77,6 +91,7 @@ class CoverageReport:
         return {
             "worst": self.worst,
             "worst_height_m": self.worst_height_m,
+            "holds_from_m": self.holds_from_m(),
             "heights_m": list(self.heights_m),
             "worst_count": list(self.worst_count),
             "worst_where": [list(w) for w in self.worst_where],
@@ -194,6 +209,7 @@ def map_coverage(
     """
     if heights_m is None:
         heights_m = critical_heights(tag_map, camera, *h_range_m, min_tag_px)
+    heights_m = sorted(set(heights_m))
     xy = np.array([[t.x_m, t.y_m] for t in tag_map.tags])
     printed = np.array([t.printed_size_m for t in tag_map.tags])
     domain = (

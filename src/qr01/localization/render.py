@@ -11,6 +11,7 @@ pixel covers several map.png pixels the map is first box-filtered by a power of 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from qr01.localization.camera import PinholeCamera
 from qr01.localization.tagmap import TagMap
 
-__all__ = ["MapRenderer", "look_down_pose"]
+__all__ = ["MapRenderer", "degrade", "look_down_pose", "render_plane"]
 
 
 def look_down_pose(
@@ -80,7 +81,6 @@ class MapRenderer:
         lut = np.interp(np.arange(256), [0, 255], [black, white]).astype(np.uint8)
         self.levels: list[np.ndarray] = [cv2.LUT(png, lut)]
         self.tag_map, self.camera, self.floor = tag_map, camera, floor
-        self._ideal: np.ndarray | None = None
 
     def _level(self, k: int) -> np.ndarray:
         while len(self.levels) <= k:
@@ -126,31 +126,9 @@ class MapRenderer:
             0,
             math.floor(math.log2(max(metres_per_px / self.tag_map.png_metres_per_pixel, 1.0))),
         )
-        src = self._level(k)
-        H = self.homography(R_map_cam, t_map_cam, k)
-        size = (cam.width_px, cam.height_px)
-        if np.any(cam.dist):
-            ideal = self._ideal_pixels()
-            pts = cv2.perspectiveTransform(ideal, np.linalg.inv(H)).reshape(
-                cam.height_px, cam.width_px, 2
-            )
-            img = cv2.remap(
-                src,
-                pts.astype(np.float32),
-                None,
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=self.floor,
-            )
-        else:
-            img = cv2.warpPerspective(
-                src,
-                H,
-                size,
-                flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=self.floor,
-            )
+        img = render_plane(
+            self._level(k), self._png_to_map(k), cam, R_map_cam, t_map_cam, self.floor
+        )
         out = img.astype(np.float32)
         if blur_px > 0.0:
             out = cv2.GaussianBlur(out, (0, 0), blur_px)
@@ -160,14 +138,77 @@ class MapRenderer:
             )
         return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
-    def _ideal_pixels(self) -> np.ndarray:
-        # Where each distorted image pixel comes from in the ideal pinhole image (cached).
-        if self._ideal is None:
-            cam = self.camera
-            u, v = np.meshgrid(
-                np.arange(cam.width_px, dtype=np.float64),
-                np.arange(cam.height_px, dtype=np.float64),
-            )
-            uv = np.column_stack([u.ravel(), v.ravel()])
-            self._ideal = cam.undistort_pixels(uv).reshape(-1, 1, 2)
-        return self._ideal
+
+def degrade(
+    img: np.ndarray,
+    blur_px: float = 0.0,
+    noise_dn: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Gaussian blur (sigma, px) then Gaussian noise (sigma, DN) on a uint8 image."""
+    out = img.astype(np.float32)
+    if blur_px > 0.0:
+        out = cv2.GaussianBlur(out, (0, 0), blur_px)
+    if noise_dn > 0.0:
+        out += (rng or np.random.default_rng()).normal(0.0, noise_dn, out.shape).astype(np.float32)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+_IDEAL_CACHE: dict[tuple[Any, ...], np.ndarray] = {}
+
+
+def _ideal_pixels(cam: PinholeCamera) -> np.ndarray:
+    # Where each distorted image pixel comes from in the ideal pinhole image (cached per lens).
+    key = (cam.width_px, cam.height_px, *cam.K.ravel(), *cam.dist.ravel())
+    if key not in _IDEAL_CACHE:
+        u, v = np.meshgrid(
+            np.arange(cam.width_px, dtype=np.float64), np.arange(cam.height_px, dtype=np.float64)
+        )
+        uv = np.column_stack([u.ravel(), v.ravel()])
+        _IDEAL_CACHE.clear()
+        _IDEAL_CACHE[key] = cam.undistort_pixels(uv).reshape(-1, 1, 2)
+    return _IDEAL_CACHE[key]
+
+
+def render_plane(
+    src: np.ndarray,
+    A_plane_src: np.ndarray,
+    camera: PinholeCamera,
+    R_plane_cam: np.ndarray,
+    t_plane_cam: np.ndarray,
+    border_value: int = 120,
+) -> np.ndarray:
+    """A planar texture seen by ``camera``: uint8 image (height_px, width_px).
+
+    Parameters
+    ----------
+    src : ndarray, uint8
+        Texture image.
+    A_plane_src : ndarray, shape (3, 3)
+        Texture pixel (col, row, 1), centres at integers -> plane point (x, y, 1) in metres.
+    R_plane_cam, t_plane_cam : ndarray
+        Camera pose in the plane's frame (plane z = 0), optical frame (OpenCV).
+    """
+    R_cp = np.asarray(R_plane_cam, dtype=float).T
+    t_cp = -R_cp @ np.asarray(t_plane_cam, dtype=float)
+    H = camera.K @ np.column_stack([R_cp[:, 0], R_cp[:, 1], t_cp]) @ A_plane_src
+    size = (camera.width_px, camera.height_px)
+    if not np.any(camera.dist):
+        return cv2.warpPerspective(
+            src,
+            H,
+            size,
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=border_value,
+        )
+    pts = cv2.perspectiveTransform(_ideal_pixels(camera), np.linalg.inv(H))
+    maps = pts.reshape(camera.height_px, camera.width_px, 2).astype(np.float32)
+    return cv2.remap(
+        src,
+        maps,
+        None,
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=border_value,
+    )

@@ -295,14 +295,14 @@ class LayoutSpec:
 
     The default is sized for the Pi Camera v2 at 640x480 (fx 529.6 px) and a 24 px detection
     limit (docs/localization.md): small 5 mm cells (45 mm printed, found up to 0.99 m),
-    medium 10 mm (90 mm, 1.99 m), large 26 mm (234 mm, 5.16 m) on a 1/6 m grid, which divides
-    5 m and 7 m exactly.
+    medium 11 mm (99 mm, 2.18 m), large 26 mm (234 mm, 5.16 m) on a 1/6 m grid, which divides
+    5 m and 7 m exactly; 1889 of the family's 2115 codes on a 5 x 7 m map.
     """
 
     grid_m: float = 1.0 / 6.0
     small_cell_m: float = 0.005
-    medium_cell_m: float = 0.010
-    medium_every: int = 2
+    medium_cell_m: float = 0.011
+    medium_every: int = 1
     large_cell_m: float = 0.026
     large_every: int = 3
     jitter_m: float = 0.0
@@ -330,11 +330,12 @@ def _candidates(
     for j in _centred(ny, k)[:] if k > 0 else []:
         for i in _centred(nx, k):
             out.append(((i + 0.5) * gx, (j + 0.5) * gy, spec.large_cell_m))
-    # Medium tags on the interior grid vertices of one colour of a checkerboard: a square
-    # lattice turned 45 deg, pitch grid * sqrt(2), so every view direction sees them alike.
+    # Medium tags on interior grid vertices, between four small tags; medium_every=1 takes
+    # every vertex, 2 one colour of a checkerboard (a lattice turned 45 deg), and so on.
+    m = spec.medium_every
     for j in range(1, ny):
         for i in range(1, nx):
-            if (i + j) % 2 == 0:
+            if m > 0 and (i + j) % m == 0:
                 out.append((i * gx, j * gy, spec.medium_cell_m))
     for j in range(ny):
         for i in range(nx):
