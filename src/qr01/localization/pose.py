@@ -2,9 +2,9 @@
 
 Path: pupil-apriltags (tagStandard41h12) finds tags; each tag id in the map gives four
 2-D/3-D corner pairs (detector order, :meth:`~qr01.localization.tagmap.Tag.corners_map`);
-every tag's own IPPE pose is a hypothesis and the one most other tags agree with (corners
-within ``inlier_px``) picks the inlier tags (a RANSAC over tags, exhaustive because frames hold
-few); one IPPE + Levenberg-Marquardt (``cv2.solvePnPRefineLM``) fit over all inlier corners
+the own IPPE poses of the largest few tags are hypotheses and the one most other tags agree
+with (corners within ``inlier_px``) picks the inlier tags (a RANSAC over tags, exhaustive over
+those few); one IPPE + Levenberg-Marquardt (``cv2.solvePnPRefineLM``) fit over all inlier corners
 gives the pose. AprilTag reports pixel centres at +0.5 (AprilRobotics/apriltag#121), OpenCV at
 0: corners are shifted by -0.5 px before the fit.
 
@@ -12,8 +12,9 @@ Output frames: the camera pose is OpenCV's optical frame (x right, y down, z for
 map frame (ENU, :mod:`~qr01.localization.tagmap`); the body pose is body FLU in the map
 frame through the camera mount. Covariances are 6 x 6 over (position x, y, z in m; small
 rotation about map x, y, z in rad, applied on the left: R = exp([d]) R_est), from the
-reprojection Jacobian and the residual variance (floored at ``sigma_floor_px``). Nothing here
-raises on a bad frame: :class:`PoseResult` has ``valid=False`` and a ``reason``.
+reprojection Jacobian and the residual variance (floored at ``sigma_floor_px``); poses whose
+predicted position sd exceeds ``max_position_sd_m`` are refused. Nothing here raises on a
+bad frame: :class:`PoseResult` has ``valid=False`` and a ``reason``.
 """
 
 from __future__ import annotations
@@ -201,13 +202,14 @@ def _reproject(
 
 
 def _tag_hypotheses(
-    obj: np.ndarray, img: np.ndarray, cam: PinholeCamera
+    obj: np.ndarray, img: np.ndarray, cam: PinholeCamera, order: np.ndarray
 ) -> list[tuple[np.ndarray, np.ndarray]]:
-    # Both IPPE solutions of every tag (4 corners each) with the camera above the floor.
+    # Both IPPE solutions of each tag (4 corners) in ``order``, camera above the floor.
     hyps = []
-    for k in range(0, len(obj), 4):
+    for k in order:
+        sl = slice(4 * k, 4 * k + 4)
         n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj[k : k + 4], img[k : k + 4], cam.K, cam.dist, flags=cv2.SOLVEPNP_IPPE
+            obj[sl], img[sl], cam.K, cam.dist, flags=cv2.SOLVEPNP_IPPE
         )
         for r, t in zip(rvecs[:n], tvecs[:n], strict=True):
             if _camera_height(r, t) > 0.0:
@@ -221,18 +223,58 @@ def _camera_height(rvec: np.ndarray, tvec: np.ndarray) -> float:
 
 
 def _inlier_tags(
-    obj: np.ndarray, img: np.ndarray, cam: PinholeCamera, inlier_px: float
+    obj: np.ndarray, img: np.ndarray, cam: PinholeCamera, inlier_px: float, n_hyp: int
 ) -> np.ndarray:
-    """Boolean mask over tags: the largest set agreeing with one tag's pose."""
+    """Boolean mask over tags: the largest set agreeing with one tag's pose.
+
+    Hypotheses come from the ``n_hyp`` tags largest in the image (their own poses are the
+    best conditioned); the search stops early once one explains every tag.
+    """
     n_tags = len(obj) // 4
+    quads = img.reshape(n_tags, 4, 2)
+    area = 0.5 * np.abs(
+        np.sum(quads[:, :, 0] * np.roll(quads[:, :, 1], -1, 1), 1)
+        - np.sum(quads[:, :, 1] * np.roll(quads[:, :, 0], -1, 1), 1)
+    )
+    order = np.argsort(-area)[:n_hyp]
     best_mask, best_key = np.zeros(n_tags, bool), (-1, math.inf)
-    for r, t in _tag_hypotheses(obj, img, cam):
+    for r, t in _tag_hypotheses(obj, img, cam, order):
         err = np.linalg.norm(_reproject(obj, r, t, cam) - img, axis=1).reshape(n_tags, 4).max(1)
         mask = err <= inlier_px
         key = (int(mask.sum()), float(np.sum(np.minimum(err, inlier_px) ** 2)))
         if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] < best_key[1]):
             best_mask, best_key = mask, key
+        if key[0] == n_tags:
+            break
     return best_mask
+
+
+def _refine_inliers(
+    obj: np.ndarray,
+    img: np.ndarray,
+    cam: PinholeCamera,
+    inlier_px: float,
+    mask: np.ndarray,
+    rounds: int = 3,
+) -> np.ndarray:
+    """Refit on the inliers and re-test every tag, until the set stops changing.
+
+    One small tag's pose can be too coarse to vouch for far tags; the fit over a whole
+    consensus set is not (RANSAC's local optimisation step).
+    """
+    n_tags = len(mask)
+    for _ in range(rounds):
+        if mask.sum() == 0:
+            break
+        fit = _fit(obj[np.repeat(mask, 4)], img[np.repeat(mask, 4)], cam)
+        if fit is None:
+            break
+        err = np.linalg.norm(_reproject(obj, *fit, cam) - img, axis=1).reshape(n_tags, 4).max(1)
+        new = err <= inlier_px
+        if new.sum() < mask.sum() or np.array_equal(new, mask):
+            break
+        mask = new
+    return mask
 
 
 def _fit(
@@ -297,7 +339,9 @@ def localize(
     detector: TagDetector | None = None,
     min_tags: int = 1,
     inlier_px: float = 3.0,
-    sigma_floor_px: float = 0.1,
+    sigma_floor_px: float = 0.3,
+    max_position_sd_m: float = 0.1,
+    n_hypotheses: int = 6,
     detections: list[Detection] | None = None,
 ) -> PoseResult:
     """Camera and body pose in the map frame from one frame.
@@ -317,7 +361,14 @@ def localize(
     inlier_px : float
         A tag is an inlier when all four corners reproject within this (px).
     sigma_floor_px : float
-        Lower bound on the per-coordinate pixel noise used for the covariance (px).
+        Lower bound on the per-coordinate pixel noise used for the covariance (px); 0.3 px
+        is about the corner noise of blurred 640x480 frames (docs/localization.md), and a
+        lower floor makes one- or two-tag poses from far away look far too sure.
+    max_position_sd_m : float
+        Poses whose predicted position sd (root of the covariance trace) exceeds this are
+        refused (far, small, few tags: the planar pose is then barely determined).
+    n_hypotheses : int
+        Tags (largest in the image first) whose own poses are tried as consensus hypotheses.
     detections : list of Detection, optional
         Skip detection and use these (for timing and tests).
 
@@ -344,7 +395,9 @@ def localize(
         )
     obj = np.concatenate([tag_map.by_id[d.tag_id].corners_map() for d in known])
     img = np.concatenate([d.corners_px for d in known])
-    mask = _inlier_tags(obj, img, camera, inlier_px)
+    mask = _refine_inliers(
+        obj, img, camera, inlier_px, _inlier_tags(obj, img, camera, inlier_px, n_hypotheses)
+    )
     inl = [d for d, m in zip(known, mask, strict=True) if m]
     rejected = tuple(sorted(d.tag_id for d, m in zip(known, mask, strict=True) if not m))
     if len(inl) < min_tags:
@@ -360,6 +413,16 @@ def localize(
     rvec, tvec = fit
     cov, body_cov, rms = _covariances(obj[sel], img[sel], rvec, tvec, camera, sigma_floor_px)
     R, p = _pose_of(rvec, tvec)
+    sd = math.sqrt(max(float(np.trace(cov[:3, :3])), 0.0))
+    if sd > max_position_sd_m:
+        return _no_pose(
+            f"pose too uncertain: position sd {sd:.3f} m > {max_position_sd_m} m "
+            f"from {len(inl)} tag(s)",
+            n_tags=len(inl),
+            tag_ids=tuple(d.tag_id for d in inl),
+            rejected_ids=rejected,
+            unknown_ids=unknown,
+        )
     Rb = R @ camera.R_body_cam.T
     return PoseResult(
         valid=True,
