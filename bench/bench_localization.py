@@ -33,6 +33,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from qr01.config import load_config
 from qr01.localization.camera import PinholeCamera
@@ -54,7 +55,8 @@ def random_frame(rng: np.random.Generator, tag_map, h: float) -> dict:
 
 
 def rot_err(R_est: np.ndarray, R_true: np.ndarray) -> np.ndarray:
-    return cv2.Rodrigues(R_est @ R_true.T)[0].ravel()
+    # scipy, not cv2.Rodrigues: the latter rounds rotations below ~1e-5 rad to zero
+    return Rotation.from_matrix(R_est @ R_true.T).as_rotvec()
 
 
 def run_set(renderer, tag_map, cam, det, rng, frames: int) -> list[dict]:
@@ -101,43 +103,66 @@ def fit_model(rows: list[dict]) -> VisionErrorModel:
         gains.append(max(b / a, 0.0))
     gains = np.array(gains)
     hs, drop, pb, ps, rb, rs, nt = [], [], [], [], [], [], []
+    tf, pts, rts = [], [], []
     for h in HEIGHTS_M:
         allh = [r for r in rows if r["h"] == h]
         okh = [r for r in allh if r["valid"]]
         hs.append(h)
         drop.append(1 - len(okh) / len(allh))
-        if len(okh) < 3:  # too few poses: carry the previous bin (or a wide default)
-            pb.append(pb[-1] if pb else [0, 0, 0])
-            ps.append(ps[-1] if ps else [0.1] * 3)
-            rb.append(rb[-1] if rb else [0, 0, 0])
-            rs.append(rs[-1] if rs else [0.05] * 3)
-            nt.append(0)
+        if len(okh) < 5:  # too few poses: carry the previous bin (or a wide default)
+            for lst, default in (
+                (pb, [0.0] * 3),
+                (ps, [0.1] * 3),
+                (rb, [0.0] * 3),
+                (rs, [0.05] * 3),
+                (pts, [0.3] * 3),
+                (rts, [0.1] * 3),
+            ):
+                lst.append(lst[-1] if lst else default)
+            tf.append(tf[-1] if tf else 0.0)
+            nt.append(0.0)
             continue
         w_p = np.array([1 + gains[0] * r["tilt"] / 10 for r in okh])[:, None]
         w_r = np.array([1 + gains[1] * r["tilt"] / 10 for r in okh])[:, None]
         dp = np.array([r["dp"] for r in okh])
         dr = np.array([r["dr"] for r in okh])
-        pb.append(dp.mean(0).tolist())
-        rb.append(dr.mean(0).tolist())
-        ps.append(np.sqrt(np.mean(((dp - dp.mean(0)) / w_p) ** 2, axis=0)).tolist())
-        rs.append(np.sqrt(np.mean(((dr - dr.mean(0)) / w_r) ** 2, axis=0)).tolist())
+        bp, br = np.median(dp, 0), np.median(dr, 0)
+        zp, zr = (dp - bp) / w_p, (dr - br) / w_r
+        core_p = 1.4826 * np.median(np.abs(zp), 0)
+        core_r = 1.4826 * np.median(np.abs(zr), 0)
+        tail = np.any(np.abs(zp) > 3 * core_p, axis=1) | np.any(np.abs(zr) > 3 * core_r, axis=1)
+        pb.append(bp.tolist())
+        rb.append(br.tolist())
+        ps.append(core_p.tolist())
+        rs.append(core_r.tolist())
+        tf.append(float(tail.mean()))
+        if tail.sum() >= 2:
+            pts.append(np.sqrt(np.mean(zp[tail] ** 2, 0)).tolist())
+            rts.append(np.sqrt(np.mean(zr[tail] ** 2, 0)).tolist())
+        else:
+            pts.append((3 * core_p).tolist())
+            rts.append((3 * core_r).tolist())
         nt.append(float(np.median([r["n_tags"] for r in okh])))
     inval = np.array([0.0 if r["valid"] else 1.0 for r in rows])
     pbin = {h: d for h, d in zip(hs, drop, strict=True)}
     t = np.array([r["tilt"] / 10 for r in rows])
     resid = inval - np.array([pbin[r["h"]] for r in rows])
     slope = float(np.sum(resid * (t - t.mean())) / np.sum((t - t.mean()) ** 2))
+    slope = max(slope, 0.0)  # more tilt never helps; a negative slope is sampling noise
     drop0 = np.clip(np.array(drop) - slope * t.mean(), 0, 1)
     return VisionErrorModel(
-        np.array(hs),
-        drop0,
-        np.array(pb),
-        np.array(ps),
-        np.array(rb),
-        np.array(rs),
-        np.array(nt),
-        gains,
-        max(slope, 0.0),
+        heights_m=np.array(hs),
+        dropout=drop0,
+        pos_bias_m=np.array(pb),
+        pos_sd_m=np.array(ps),
+        rot_bias_rad=np.array(rb),
+        rot_sd_rad=np.array(rs),
+        tail_fraction=np.array(tf),
+        pos_tail_sd_m=np.array(pts),
+        rot_tail_sd_rad=np.array(rts),
+        n_tags_median=np.array(nt),
+        tilt_gain=gains,
+        dropout_per_10deg=slope,
     )
 
 

@@ -13,7 +13,13 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["matrix_to_quat_wxyz", "quat_wxyz_to_matrix", "rotvec_to_matrix", "yaw_deg_of"]
+__all__ = [
+    "matrix_to_quat_wxyz",
+    "matrix_to_rotvec",
+    "quat_wxyz_to_matrix",
+    "rotvec_to_matrix",
+    "yaw_deg_of",
+]
 
 
 def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
@@ -32,6 +38,14 @@ def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 def rotvec_to_matrix(rvec: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix of a rotation vector (axis times angle, rad), e.g. OpenCV's rvec."""
     return Rotation.from_rotvec(np.asarray(rvec, dtype=float).reshape(3)).as_matrix()
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) (rad) of a 3x3 rotation matrix; exact also for tiny angles.
+
+    (OpenCV's Rodrigues returns zero below about 1e-5 rad, which breaks finite differences.)
+    """
+    return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
 
 
 def yaw_deg_of(R: np.ndarray, axis: int = 0) -> float:

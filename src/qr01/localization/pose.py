@@ -26,7 +26,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from qr01.localization._rot import matrix_to_quat_wxyz, rotvec_to_matrix, yaw_deg_of
+from qr01.localization._rot import (
+    matrix_to_quat_wxyz,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+    yaw_deg_of,
+)
 from qr01.localization.camera import PinholeCamera
 from qr01.localization.tagmap import FAMILY, TagMap
 
@@ -317,8 +322,8 @@ def _covariances(
         R, p = _pose_of(x[:3], x[3:])
         Rb = R @ cam.R_body_cam.T
         pb = p - Rb @ cam.t_body_cam_m
-        dcam = cv2.Rodrigues(R @ R0.T)[0].ravel()
-        dbody = cv2.Rodrigues(Rb @ Rb0.T)[0].ravel()
+        dcam = matrix_to_rotvec(R @ R0.T)
+        dbody = matrix_to_rotvec(Rb @ Rb0.T)
         return np.concatenate([p - p0, dcam]), np.concatenate([pb - pb0, dbody])
 
     x0 = np.concatenate([rvec, tvec])
