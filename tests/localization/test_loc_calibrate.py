@@ -54,7 +54,8 @@ SQUARE = 0.05  # as in conftest's board_truth
 
 def test_too_few_views_is_a_clear_error(views):
     blank = [np.full((480, 640), 255, np.uint8)] * 6
-    with pytest.raises(CalibrationError, match=r"only 3 of 9 images .* need at least 5"):
+    # how many of the three real views OpenCV finds depends on its version (4.10 vs 5.1)
+    with pytest.raises(CalibrationError, match=r"only [0-3] of 9 images .* need at least 5"):
         calibrate(views[:3] + blank, (7, 10), SQUARE)
 
 
