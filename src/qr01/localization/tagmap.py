@@ -378,7 +378,6 @@ def generate_map(
     seed: int = 0,
     spec: LayoutSpec | None = None,
     png_metres_per_pixel: float = 0.001,
-    _allow_overflow: bool = False,
 ) -> TagMap:
     """Lay out a map; the same arguments always give the same map.
 
@@ -412,9 +411,9 @@ def generate_map(
         if placer.try_add(x, y, cell):
             cells.append(cell)
     n = len(cells)
-    if n > FAMILY_SIZE and not _allow_overflow:
+    if n > FAMILY_SIZE:
         raise TagMapError(f"the layout needs {n} tags; {FAMILY} has only {FAMILY_SIZE}")
-    ids = np.arange(n) if _allow_overflow else rng.permutation(FAMILY_SIZE)[:n]
+    ids = rng.permutation(FAMILY_SIZE)[:n]
     yaws = 90.0 * rng.integers(0, 4, n)
     tags = tuple(
         Tag(int(i), round(x, 9), round(y, 9), 0.0, float(yaw), round(BORDER_CELLS * c, 9))
