@@ -23,13 +23,17 @@ __all__ = [
     "Vec",
     "body_axis_z",
     "cross",
+    "heading_of",
+    "matrix_to_rotvec",
     "normalize",
+    "quat_canonical",
     "quat_conj",
     "quat_from_matrix",
     "quat_from_two_vectors",
     "quat_mul",
     "quat_to_matrix",
     "rotation_z",
+    "rotvec_to_matrix",
     "tilt_of",
     "wrap_pi",
     "yaw_of",
@@ -145,3 +149,37 @@ def rotation_z(angle_rad: float) -> NDArray[np.float64]:
     """Rotation matrix about z by ``angle_rad`` (rad), shape (3, 3)."""
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def quat_canonical(q: Quat | ArrayLike) -> NDArray[np.float64]:
+    """The unit (w, x, y, z) quaternion of the same rotation with w >= 0, shape (4,)."""
+    u = np.array(normalize(tuple(float(c) for c in q)))  # type: ignore[arg-type]
+    return -u if u[0] < 0.0 else u
+
+
+def rotvec_to_matrix(rotvec: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrix, shape (3, 3), of a rotation vector (axis times angle, rad; OpenCV's
+    ``rvec``), by Rodrigues' formula; exact to first order for tiny angles."""
+    r = np.asarray(rotvec, dtype=float).reshape(3)
+    theta = float(np.linalg.norm(r))
+    k = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    if theta < 1e-12:
+        return np.eye(3) + k
+    k /= theta
+    return np.eye(3) + math.sin(theta) * k + (1.0 - math.cos(theta)) * (k @ k)
+
+
+def matrix_to_rotvec(r: ArrayLike) -> NDArray[np.float64]:
+    """Rotation vector (rad), shape (3,), of a rotation matrix; exact also for tiny angles
+    (OpenCV's Rodrigues returns zero below about 1e-5 rad, which breaks finite differences)."""
+    w, x, y, z = quat_canonical(quat_from_matrix(r))
+    n = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * math.atan2(n, w) / n if n > 1e-12 else 2.0 / w
+    return np.array([x * scale, y * scale, z * scale])
+
+
+def heading_of(r: ArrayLike, axis: int = 0) -> float:
+    """Heading (rad, from +x toward +y) of column ``axis`` of rotation matrix ``r`` projected
+    on the xy plane: for a body FLU attitude in an ENU frame, ``axis=0`` gives the yaw."""
+    v = np.asarray(r, dtype=float)[:, axis]
+    return math.atan2(float(v[1]), float(v[0]))

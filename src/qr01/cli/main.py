@@ -27,6 +27,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("view", "MuJoCo's interactive viewer following a live run"),
     "sim": ("sim", "sim serve: the simulation as a PX4 over MAVLink, in real time"),
     "fly": ("fly", "the landing mission on PX4 over MAVLink with real or sim devices"),
+    "tagmap": ("tagmap", "the AprilTag floor map: map.yaml, map.png and printable tiles"),
+    "calibrate-camera": ("calibrate_camera", "camera intrinsics from chessboard images"),
+    "localize": ("localize", "camera and body pose in the tag map from one image"),
 }
 
 
