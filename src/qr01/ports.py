@@ -521,9 +521,11 @@ class PositionSetpoint:
 class VehicleLink(Protocol):
     """What the mission needs of a vehicle: the simulated autopilot, or PX4 over MAVLink.
 
-    ``send_setpoint`` replaces the streamed set-point; ``set_offboard``, ``arm`` and
-    ``disarm`` return whether the autopilot accepted the request. ``armed`` and ``landed`` are
-    the autopilot's own belief (landed: its land detector says on the ground).
+    ``send_setpoint`` replaces the streamed set-point (in the vehicle's local frame, world
+    ENU axes); ``set_offboard``, ``arm`` and ``disarm`` return whether the autopilot accepted
+    the request, and ``refusal`` says why the last one was refused (the autopilot's own words
+    where it gives them). ``armed``, ``offboard``, ``mode`` and ``landed`` are the autopilot's
+    own state (landed: its land detector says on the ground; False while unknown).
     """
 
     def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None: ...
@@ -538,7 +540,16 @@ class VehicleLink(Protocol):
     def armed(self) -> bool: ...
 
     @property
+    def offboard(self) -> bool: ...
+
+    @property
+    def mode(self) -> str: ...
+
+    @property
     def landed(self) -> bool: ...
+
+    @property
+    def refusal(self) -> str | None: ...
 
 
 class ToFSource(Protocol):

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from qr01.control.autopilot import Autopilot, Mode
+from qr01.config import override
+from qr01.control.autopilot import LAND_DETECT_DESCENT_FACTOR, Autopilot, Mode
+from qr01.control.mission import touchdown_descent_mps
 from qr01.ports import PositionSetpoint
 from qr01.sim.model import hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
@@ -38,6 +40,7 @@ def test_offboard_needs_a_stream(cfg):
 
 
 def test_offboard_loss_falls_back_to_hold(cfg):
+    cfg = override(cfg, autopilot={"offboard_loss_action": "hold"})
     sim, ap = _setup(cfg)
     _fly(cfg, 1.2, ap, sim)  # land detector settles on the floor
     sp = PositionSetpoint(np.array([0.0, 0.0, 1.5]))
@@ -75,7 +78,8 @@ def test_land_detector_on_ground_contact(cfg):
     """Descending into the floor: ground contact ramps the thrust down, then 'landed'."""
     sim, ap = _setup(cfg)
     sim.reset(position_m=(0.0, 0.0, 0.5), thrust_n=hover_thrust_n(sim.model))
-    sp = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, -0.2]))
+    vz = -touchdown_descent_mps(cfg)
+    sp = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, vz]))
     ap.landed = True
     ap.arm()
     ap.send_setpoint(sp, 0.0)
@@ -84,3 +88,49 @@ def test_land_detector_on_ground_contact(cfg):
     assert ap.landed
     assert sum(sim.rotor_thrusts_n) < 0.3 * hover_thrust_n(sim.model) * 4
     assert ap.disarm()
+
+
+def test_offboard_loss_returns_home_and_lands_by_default(cfg):
+    # PX4 without RC: COM_OBL_RC_ACT falls through to NAV_RCL_ACT = Return
+    assert cfg.autopilot.offboard_loss_action == "return"
+    sim, ap = _setup(cfg)
+    _fly(cfg, 1.2, ap, sim)
+    home = sim.odometry().position_m.copy()
+    sp = PositionSetpoint(np.array([2.0, 1.0, 1.5]))
+    ap.send_setpoint(sp, sim.time_s)
+    assert ap.set_offboard(sim.time_s) and ap.arm()
+    _fly(cfg, 6.0, ap, sim, sp)
+    _fly(cfg, 1.3, ap, sim)  # the stream stopped: COM_OF_LOSS_T
+    assert ap.mode == Mode.RETURN
+    top = 0.0
+    for _ in range(30):
+        _fly(cfg, 1.0, ap, sim)
+        top = max(top, sim.odometry().position_m[2])
+        if not ap.armed:
+            break
+    assert top > home[2] + cfg.autopilot.return_altitude_m - 0.4  # climbed before returning
+    assert not ap.armed and ap.landed  # landed and disarmed itself
+    assert np.hypot(*(sim.odometry().position_m[:2] - home[:2])) < 0.6
+
+
+def _touchdown(cfg, descent_mps, seconds=8.0):
+    """Descend onto the floor at a commanded speed and keep commanding it; landed?"""
+    sim, ap = _setup(cfg)
+    _fly(cfg, 1.2, ap, sim)
+    sp = PositionSetpoint(np.array([0.0, 0.0, 0.6]))
+    ap.send_setpoint(sp, sim.time_s)
+    assert ap.set_offboard(sim.time_s) and ap.arm()
+    _fly(cfg, 4.0, ap, sim, sp)
+    down = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, -descent_mps]))
+    _fly(cfg, seconds, ap, sim, down)
+    return ap.landed, ap.disarm()
+
+
+def test_the_land_detector_needs_a_commanded_descent_as_px4s(cfg):
+    """PX4's MulticopterLandDetector counts ground contact only while the commanded descent
+    is at least 1.1 x LNDMC_Z_VEL_MAX: the thesis's slow 0.15 m/s touchdown is never landed
+    (with real PX4 SITL: "Disarming denied: not landed"), the mission's touchdown speed is."""
+    least = LAND_DETECT_DESCENT_FACTOR * cfg.autopilot.land_z_vel_max_mps
+    assert cfg.mission.descent_slow_mps < least < touchdown_descent_mps(cfg)
+    assert _touchdown(cfg, cfg.mission.descent_slow_mps) == (False, False)
+    assert _touchdown(cfg, touchdown_descent_mps(cfg)) == (True, True)

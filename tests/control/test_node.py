@@ -101,6 +101,12 @@ class FakeVehicle:
     def landed(self) -> bool:
         return self.pos[2] <= self.touch_z() + 1e-4
 
+    @property
+    def mode(self) -> str:
+        return "offboard" if self.offboard else "hold"
+
+    refusal = None
+
     # ServoSink
     def command(self, servo_rad: float) -> None:
         self.servo = servo_rad

@@ -95,7 +95,11 @@ def test_failsafe_and_land_detector_from_config(cfg, params):
     assert params["LNDMC_ROT_MAX"] == ap.land_rot_max_dps
     assert params["COM_OF_LOSS_T"] == ap.offboard_loss_timeout_s
     assert params["COM_RC_IN_MODE"] == 4 and params["COM_RCL_EXCEPT"] & 4
-    assert params["NAV_DLL_ACT"] == 0 and params["COM_OBL_RC_ACT"] == 5
+    # PX4's COM_OBL_RC_ACT: 3 Return (the default here, what PX4 ends in without RC), 5 Hold
+    assert params["NAV_DLL_ACT"] == 0 and params["COM_OBL_RC_ACT"] == 3
+    assert params["RTL_RETURN_ALT"] == ap.return_altitude_m
+    hold = airframe_params(override(cfg, autopilot={"offboard_loss_action": "hold"}))
+    assert {p.name: p.value for p in hold}["COM_OBL_RC_ACT"] == 5
 
 
 def test_files_round_trip(cfg, params, tmp_path):

@@ -326,6 +326,22 @@ class MissionConfig(_Section):
     near_ground_m: float = Field(
         0.3, gt=0.0, le=5.0, description="Pad distance below which the tilt check applies (m)."
     )
+    land_detector_margin: float = Field(
+        0.2,
+        ge=0.0,
+        le=2.0,
+        description="The touchdown descent is this much faster than the least that PX4's land "
+        "detector accepts as a commanded descent (1.1 x LNDMC_Z_VEL_MAX).",
+    )
+    arm_retry_s: float = Field(
+        1.0, gt=0.0, le=60.0, description="Wait between refused arming or offboard requests (s)."
+    )
+    frames_before_arm_s: float = Field(
+        1.0,
+        gt=0.0,
+        le=30.0,
+        description="A ToF frame must have arrived this recently before arming (s).",
+    )
 
 
 class AutopilotConfig(_Section):
@@ -342,6 +358,14 @@ class AutopilotConfig(_Section):
         0.3, gt=0.0, le=1.0, description="Collective below this fraction of hover: landed."
     )
     land_time_s: float = Field(1.0, ge=0.0, le=10.0, description="Conditions must hold this long.")
+    offboard_loss_action: Literal["return", "hold", "land"] = Field(
+        "return",
+        description="What the autopilot does when the offboard stream stops for "
+        "offboard_loss_timeout_s (COM_OBL_RC_ACT; PX4's default without RC ends in Return).",
+    )
+    return_altitude_m: float = Field(
+        5.0, gt=0.0, le=100.0, description="RTL_RETURN_ALT: climb to this before returning (m)."
+    )
 
 
 class FlightConfig(_Section):
@@ -396,6 +420,30 @@ class FlightConfig(_Section):
                 f"({self.thrust_max_frac})"
             )
         return self
+
+
+class ServeConfig(_Section):
+    """How ``qr01 sim serve`` imitates PX4 SITL where the onboard mission depends on it (values
+    as PX4 main v1.17-dev behaved here, docs/px4.md)."""
+
+    boot_time_s: float = Field(
+        14.2, ge=0.0, le=1e6, description="PX4's clock (since boot) when the simulation starts."
+    )
+    local_origin_m: Vec3 = Field(
+        (0.0, 0.0, 0.45),
+        description="Where the served local frame's zero is, world ENU (m): PX4's is where its "
+        "estimator started, not the ground (at rest PX4 reported z = +0.52, -0.18, -0.50 m NED).",
+    )
+    mode_change_acks: int = Field(
+        2, ge=1, le=3, description="COMMAND_ACKs per DO_SET_MODE (PX4 sends two)."
+    )
+
+    @field_validator("local_origin_m")
+    @classmethod
+    def _finite_origin(cls, v: Vec3) -> Vec3:
+        if not all(math.isfinite(c) and abs(c) <= 1e3 for c in v):
+            raise ValueError(f"every component must be finite and within 1000 m, got {list(v)}")
+        return v
 
 
 class JudgeConfig(_Section):
@@ -523,6 +571,7 @@ class VehicleConfig(_Section):
     autopilot: AutopilotConfig = AutopilotConfig()
     flight: FlightConfig = FlightConfig()
     judge: JudgeConfig = JudgeConfig()
+    serve: ServeConfig = ServeConfig()
     aero: AeroConfig = AeroConfig()
     sim: SimConfig = SimConfig()
     design: DesignConfig = DesignConfig()

@@ -4,11 +4,14 @@ Semantics follow PX4 as far as QR01 uses them:
 
 - offboard needs a set-point stream: switching in is refused unless set-points arrived within
   the last ``1 / offboard_min_rate_hz`` (PX4: faster than 2 Hz); once in offboard, no set-point
-  for ``offboard_loss_timeout_s`` (COM_OF_LOSS_T) triggers the failsafe, a position hold where
-  the loss happened (PX4's default action without RC is Hold/Land);
+  for ``offboard_loss_timeout_s`` (COM_OF_LOSS_T) triggers the failsafe of
+  ``offboard_loss_action`` (COM_OBL_RC_ACT): return (climb to ``return_altitude_m``, fly to
+  where it armed, land: what PX4 ends in without RC), hold, or land;
 - arming is accepted on the ground; disarming is accepted only when landed (PX4 refuses in-air
   disarm without force);
-- the land detector (PX4's LNDMC_*) declares "landed" when vertical speed, horizontal speed and
+- the land detector (PX4's LNDMC_*) first needs ground contact: a commanded descent of at
+  least 1.1 x LNDMC_Z_VEL_MAX with no vertical motion (so a slower touchdown is never
+  detected, as with PX4); it declares "landed" when vertical speed, horizontal speed and
   rotation rate are below their limits and the collective thrust is low, for ``land_time_s``;
 - ``land`` mode descends at a fixed rate and disarms once landed.
 
@@ -25,10 +28,13 @@ import numpy as np
 
 from qr01.config import VehicleConfig
 from qr01.control.flight import Airframe, FlightController, FlightGains
-from qr01.geometry import GRAVITY_MPS2
+from qr01.geometry import GRAVITY_MPS2, yaw_of
 from qr01.ports import PositionSetpoint
 
 LAND_DESCENT_MPS = 0.5
+#: PX4 MulticopterLandDetector: commanded descent >= 1.1 x LNDMC_Z_VEL_MAX counts as "going
+#: down" (src/modules/land_detector/MulticopterLandDetector.cpp, _in_descend).
+LAND_DETECT_DESCENT_FACTOR = 1.1
 GROUND_CONTACT_S = 0.35  # PX4 land detector: ground-contact trigger time
 THRUST_RAMP_S = 1.0  # collective from full to zero once in contact
 
@@ -40,6 +46,7 @@ class Mode(StrEnum):
     OFFBOARD = "offboard"
     HOLD = "hold"
     LAND = "land"
+    RETURN = "return"
 
 
 @dataclass
@@ -75,6 +82,7 @@ class Autopilot:
         self._setpoint: PositionSetpoint | None = None
         self._setpoint_time = -math.inf
         self._hold: PositionSetpoint | None = None
+        self._home: tuple[float, float, float] | None = None  # where it armed, world ENU
         self._landed_since: float | None = None
         self._collective = 0.0
         self._contact_s = 0.0
@@ -103,6 +111,7 @@ class Autopilot:
             return False
         if not self.armed:
             self.controller.reset()
+            self._home = None  # taken at the first armed tick
         self.armed = True
         return True
 
@@ -125,9 +134,16 @@ class Autopilot:
             fresh = t - self._setpoint_time <= self.cfg.offboard_loss_timeout_s
             if fresh and self._setpoint is not None:
                 return self._setpoint
-            self.events.offboard_losses += 1  # COM_OF_LOSS_T failsafe: hold here
-            self.mode = Mode.HOLD
+            self.events.offboard_losses += 1  # COM_OF_LOSS_T failsafe: COM_OBL_RC_ACT
+            self.mode = {"hold": Mode.HOLD, "land": Mode.LAND, "return": Mode.RETURN}[
+                self.cfg.offboard_loss_action
+            ]
             self._hold = None
+        if self.mode == Mode.RETURN:
+            sp = self._return_setpoint(pos, yaw)
+            if sp is not None:
+                return sp
+            self.mode = Mode.LAND  # over home: land there, as PX4's RTL does
         if self.mode == Mode.LAND:
             return PositionSetpoint(
                 np.array([pos[0], pos[1], math.nan]), yaw, np.array([0.0, 0.0, -LAND_DESCENT_MPS])
@@ -136,12 +152,30 @@ class Autopilot:
             self._hold = PositionSetpoint(np.array(pos), yaw)
         return self._hold
 
+    def _return_setpoint(self, pos: list[float], yaw: float) -> PositionSetpoint | None:
+        """RTL: climb to the return altitude over here, fly home at it; None once home."""
+        hx, hy, hz = self._home or (pos[0], pos[1], pos[2])
+        z = max(pos[2], hz + self.cfg.return_altitude_m)
+        if pos[2] < hz + self.cfg.return_altitude_m - 0.3:
+            if self._hold is None:
+                self._hold = PositionSetpoint(np.array([pos[0], pos[1], z]), yaw)
+            return self._hold
+        if math.hypot(pos[0] - hx, pos[1] - hy) > 0.5:
+            return PositionSetpoint(np.array([hx, hy, z]), yaw)
+        return None
+
     def _ground_contact(self, sp: PositionSetpoint, vel: list[float]) -> bool:
-        """PX4's first land-detector stage: descent commanded, yet no vertical motion."""
+        """PX4's first land-detector stage: descent commanded, yet no vertical motion.
+
+        As PX4's MulticopterLandDetector, a commanded descent counts only from
+        ``LAND_DETECT_DESCENT_FACTOR`` x LNDMC_Z_VEL_MAX (``land_z_vel_max_mps``) down: a
+        slower touchdown is never detected, and PX4 then refuses to disarm.
+        """
         c = self.cfg
-        wants_down = sp.velocity_mps[2] < -0.5 * c.land_z_vel_max_mps or (
-            not math.isnan(sp.position_m[2]) and sp.position_m[2] < -1e3
-        )
+        vz_sp = float(sp.velocity_mps[2])
+        wants_down = (
+            math.isfinite(vz_sp) and -vz_sp >= LAND_DETECT_DESCENT_FACTOR * c.land_z_vel_max_mps
+        ) or (not math.isnan(sp.position_m[2]) and sp.position_m[2] < -1e3)
         if not wants_down or vel[2] > c.land_z_vel_max_mps:  # climbing: no contact
             return False
         if self._contact_s >= GROUND_CONTACT_S:
@@ -180,9 +214,9 @@ class Autopilot:
         if self.mode == Mode.LAND and self.landed:
             self.disarm()
             return [0.0, 0.0, 0.0, 0.0]
-        yaw = math.atan2(
-            2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)
-        )
+        yaw = yaw_of(quat)
+        if self._home is None:
+            self._home = (pos[0], pos[1], pos[2])
         sp = self._active_setpoint(pos, yaw, t)
         # on ground contact the collective ramps down, as PX4 does before "maybe landed"
         self._contact_s = self._contact_s + self.dt if self._ground_contact(sp, vel) else 0.0

@@ -59,6 +59,13 @@ def max_landing_slope_deg(cfg: VehicleConfig) -> float:
     return math.degrees(max_landing_slope_rad(cfg))
 
 
+def rest_height_m(cfg: VehicleConfig, servo_rad: float = 0.0) -> float:
+    """Height of the body origin above level ground with the pads resting on it (m)."""
+    _, _, _, left, right = forward_scalar(LinkageGeometry.from_gear(cfg.gear), servo_rad)
+    lowest = min(left[1], right[1])
+    return -(cfg.gear.servo_axis_body_m[2] + lowest) + cfg.gear.pad_radius_m
+
+
 def pad_distance(
     geom: LinkageGeometry,
     cfg: VehicleConfig,

@@ -24,10 +24,29 @@ from typing import Any
 import numpy as np
 
 from qr01.config import VehicleConfig
+from qr01.control.autopilot import LAND_DETECT_DESCENT_FACTOR
+from qr01.control.leg_controller import rest_height_m
 from qr01.geometry import wrap_pi
 from qr01.ports import LegOutput, LegStatus, Odometry, PositionSetpoint, VehicleLink
 
 LANDING_PHASES = frozenset({"align", "descend", "touchdown"})
+#: Phases in which the vehicle must be armed and in offboard, as the mission left it.
+FLYING_PHASES = frozenset(
+    {"takeoff", "transit", "approach", "align", "descend", "touchdown", "climb_back"}
+)
+
+
+def touchdown_descent_mps(cfg: VehicleConfig) -> float:
+    """Descent speed commanded in the touchdown phase (m/s, > 0).
+
+    PX4's multicopter land detector sees ground contact only while the commanded descent is
+    at least 1.1 x LNDMC_Z_VEL_MAX; slower, PX4 never reports landed and refuses to disarm (seen
+    with PX4 SITL: "Disarming denied: not landed"). So the touchdown is commanded faster than
+    that by ``mission.land_detector_margin``, and never slower than ``descent_slow_mps``.
+    """
+    lndmc = cfg.autopilot.land_z_vel_max_mps  # LNDMC_Z_VEL_MAX, also in the PX4 airframe
+    least = LAND_DETECT_DESCENT_FACTOR * lndmc
+    return max(cfg.mission.descent_slow_mps, least * (1.0 + cfg.mission.land_detector_margin))
 
 
 class Phase(StrEnum):
@@ -92,6 +111,12 @@ class MissionState:
     out_of_envelope_since: float | None = None
     refused_estimate: tuple[float | None, float | None] | None = None
     attempts: list[Attempt] = field(default_factory=list)
+    # the vehicle's local frame minus the mission's (world) frame, taken on the ground before
+    # the first arming: PX4's local zero is where its estimator started, not the ground
+    frame_offset_m: tuple[float, float, float] | None = None
+    next_arm_try_s: float | None = None
+    arm_refusals: list[str] = field(default_factory=list)
+    ended: str | None = None  # why the mission stopped before its last target
 
 
 class Mission:
@@ -105,10 +130,19 @@ class Mission:
     link : VehicleLink
     """
 
-    def __init__(self, cfg: VehicleConfig, targets: list[Target], link: VehicleLink):
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        targets: list[Target],
+        link: VehicleLink,
+        home_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ):
         self.cfg, self.m = cfg, cfg.mission
         self.targets = list(targets)
         self.link = link
+        self.home_m = home_m
+        self.rest_height_m = rest_height_m(cfg)
+        self.touchdown_descent_mps = touchdown_descent_mps(cfg)
         self.s = MissionState(attempts=[Attempt(i) for i in range(len(targets))])
         self._yaw_rate = math.radians(cfg.flight.yaw_rate_auto_max_dps)
         self._servo_travel_s = math.radians(2 * cfg.servo.range_deg) / cfg.servo.speed_rad_s
@@ -150,8 +184,10 @@ class Mission:
         return self.s.yaw_sp_rad
 
     def _send(self, t: float, xyz: tuple[float, float, float], yaw: float, vz: float = 0.0) -> None:
-        sp = PositionSetpoint(np.array(xyz, dtype=float), yaw, np.array([0.0, 0.0, vz]))
-        self.link.send_setpoint(sp, t)
+        """A set-point in the mission's (world) frame, sent in the vehicle's local frame."""
+        off = self.s.frame_offset_m or (0.0, 0.0, 0.0)
+        local = np.array([xyz[0] + off[0], xyz[1] + off[1], xyz[2] + off[2]], dtype=float)
+        self.link.send_setpoint(PositionSetpoint(local, yaw, np.array([0.0, 0.0, vz])), t)
 
     def _finish_target(self, t: float, outcome: str, reason: str | None) -> None:
         a = self.attempt
@@ -217,25 +253,78 @@ class Mission:
         if self.s.phase_start_s is None:
             self.s.phase_start_s = t
         self._track_leg(t, leg)
+        why = self._vehicle_left_us()
+        if why is not None:
+            self._end_mission(t, why)
+            return self.s.phase
         handler = getattr(self, f"_phase_{self.s.phase.value}")
         handler(t, odom, leg, dt)
         return self.s.phase
 
     def _here(self, odom: Odometry) -> tuple[float, float, float]:
+        """The vehicle's position in the mission's (world) frame."""
         p = odom.position_m
-        return float(p[0]), float(p[1]), float(p[2])
+        off = self.s.frame_offset_m or (0.0, 0.0, 0.0)
+        return float(p[0]) - off[0], float(p[1]) - off[1], float(p[2]) - off[2]
 
     def _phase_stream(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         self._send(t, self._here(odom), self._slew_yaw(None, odom.yaw_rad, dt))
         if self._elapsed(t) >= self.m.stream_before_offboard_s:
             self._go(Phase.ARM, t)
 
+    def _vehicle_left_us(self) -> str | None:
+        """Why the autopilot is no longer flying the mission, if it is not: a disarm or a mode
+        change QR01 did not ask for (a failsafe, a pilot, a ground station)."""
+        if self.s.phase not in FLYING_PHASES:
+            return None
+        if not self.link.armed:
+            if self.s.phase in (Phase.TOUCHDOWN, Phase.CLIMB_BACK) and self.link.landed:
+                return None  # on the ground: the phase handles it (PX4 disarms after landing)
+            return f"the autopilot disarmed in flight (mode {self.link.mode})"
+        if not self.link.offboard:
+            return f"the autopilot left offboard for {self.link.mode}"
+        return None
+
+    def _end_mission(self, t: float, why: str) -> None:
+        """Stop for good: the current target aborted with ``why``, the rest not tried."""
+        self.s.ended = why
+        for a in self.s.attempts[self.s.target_index :]:
+            if a.outcome == "pending":
+                a.outcome = "aborted"
+                a.reason = why if a.index == self.s.target_index else f"not tried: {why}"
+        self.s.target_index = len(self.targets)
+        self._go(Phase.DONE, t)
+
+    def _ready_to_arm(self, t: float, leg: LegOutput | None) -> str | None:
+        """Why not to arm yet (None: go): ToF frames must be coming, the autopilot must know
+        it is on the ground, and refused requests are retried only every arm_retry_s."""
+        if leg is None or t - leg.time_s > self.m.frames_before_arm_s:
+            return "no ToF frames"
+        if not self.link.landed:
+            return "the autopilot does not report landed"
+        if self.s.next_arm_try_s is not None and t < self.s.next_arm_try_s:
+            return "waiting to retry"
+        return None
+
     def _phase_arm(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
+        if self.s.frame_offset_m is None:  # on the home floor, before the first take-off
+            p, (hx, hy, hz) = odom.position_m, self.home_m
+            self.s.frame_offset_m = (
+                float(p[0]) - hx,
+                float(p[1]) - hy,
+                float(p[2]) - (hz + self.rest_height_m),
+            )
         here = self._here(odom)
         self.s.hold_xy = (here[0], here[1])
         self._send(t, here, self._slew_yaw(None, odom.yaw_rad, dt))
+        if self._ready_to_arm(t, leg) is not None:
+            return
         if self.link.set_offboard(t) and self.link.arm():
             self._go(Phase.TAKEOFF, t)
+            return
+        # refused: say why, and do not hammer the autopilot at the loop rate
+        self.s.arm_refusals.append(self.link.refusal or "refused without a reason")
+        self.s.next_arm_try_s = t + self.m.arm_retry_s
 
     def _cruise_z(self) -> float:
         return self.m.cruise_altitude_m
@@ -243,13 +332,14 @@ class Mission:
     def _phase_takeoff(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         x, y = self.s.hold_xy or self._here(odom)[:2]
         self._send(t, (x, y, self._cruise_z()), self._slew_yaw(None, odom.yaw_rad, dt))
-        if abs(odom.position_m[2] - self._cruise_z()) < self.m.altitude_tolerance_m:
+        if abs(self._here(odom)[2] - self._cruise_z()) < self.m.altitude_tolerance_m:
             self._go(Phase.TRANSIT, t)
 
     def _phase_transit(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         tg = self.targets[self.s.target_index]
         self._send(t, (tg.x_m, tg.y_m, self._cruise_z()), self._slew_yaw(None, odom.yaw_rad, dt))
-        off = math.hypot(odom.position_m[0] - tg.x_m, odom.position_m[1] - tg.y_m)
+        x, y, _ = self._here(odom)
+        off = math.hypot(x - tg.x_m, y - tg.y_m)
         slow = float(np.linalg.norm(odom.velocity_mps)) < self.m.arrive_speed_mps
         if off < self.m.arrive_xy_m and slow:
             self._go(Phase.APPROACH, t)
@@ -263,7 +353,7 @@ class Mission:
         tg = self.targets[self.s.target_index]
         yaw = self._slew_yaw(leg.yaw_target_rad if leg else None, odom.yaw_rad, dt)
         self._send(t, (tg.x_m, tg.y_m, self._approach_z(tg)), yaw)
-        if abs(odom.position_m[2] - self._approach_z(tg)) < self.m.approach_tolerance_m:
+        if abs(self._here(odom)[2] - self._approach_z(tg)) < self.m.approach_tolerance_m:
             self._go(Phase.ALIGN, t)
         elif self._elapsed(t) > self.m.phase_timeout_s:
             self._finish_target(t, "aborted", "approach timed out")
@@ -310,7 +400,14 @@ class Mission:
     def _phase_touchdown(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         tg = self.targets[self.s.target_index]
         yaw = self._slew_yaw(None, odom.yaw_rad, dt)
-        self._send(t, (tg.x_m, tg.y_m, math.nan), yaw, -self.m.descent_slow_mps)
+        # fast enough for PX4's land detector to count it as a commanded descent
+        self._send(t, (tg.x_m, tg.y_m, math.nan), yaw, -self.touchdown_descent_mps)
+        if not self.link.armed and self.link.landed:
+            # the autopilot disarmed on landing by itself (PX4: COM_DISARM_LAND)
+            a = self.attempt
+            a.touchdown_s, a.rest_start_s = t, t
+            self._finish_target(t, "landed", None)
+            return
         dist = leg.pad_distance_m if leg is not None else None
         if dist is not None and dist > self.m.touchdown_distance_m:
             self.s.near_zero_since = None
@@ -338,7 +435,7 @@ class Mission:
         if self.s.hold_xy is None:
             self.s.hold_xy = (x, y)
         self._send(t, (*self.s.hold_xy, self._cruise_z()), self._slew_yaw(None, odom.yaw_rad, dt))
-        back = abs(odom.position_m[2] - self._cruise_z()) < self.m.climb_back_tolerance_m
+        back = abs(self._here(odom)[2] - self._cruise_z()) < self.m.climb_back_tolerance_m
         if back or not self.link.armed:
             self.s.target_index += 1
             self.s.out_of_envelope_since = None

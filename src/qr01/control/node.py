@@ -60,14 +60,22 @@ class LandingNode:
         The autopilot (simulated, the stand-in, or PX4 over MAVLink).
     servo : ServoSink
         Where servo commands go.
+    home_m : tuple of 3 floats
+        The floor point under the vehicle at the start, world ENU (m): the mission ties the
+        vehicle's local frame to the world there, before the first take-off.
     """
 
     def __init__(
-        self, cfg: VehicleConfig, targets: list[Target], link: VehicleLink, servo: ServoSink
+        self,
+        cfg: VehicleConfig,
+        targets: list[Target],
+        link: VehicleLink,
+        servo: ServoSink,
+        home_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     ):
         self.cfg = cfg
         self.legs = LegController(cfg)
-        self.mission = Mission(cfg, targets, link)
+        self.mission = Mission(cfg, targets, link, home_m)
         self.servo = servo
         self.period_s = 1.0 / cfg.mission.rate_hz
         self.leg: LegOutput | None = None

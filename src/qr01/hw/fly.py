@@ -35,6 +35,7 @@ def fly(
     planes: Sequence[Any],
     *,
     seed: int = 0,
+    home_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     max_time_s: float = 1800.0,
     observers: Sequence[object] = (),
     clock: Clock = time.monotonic,
@@ -56,6 +57,9 @@ def fly(
         The targets, world ENU (known positions, as in the thesis).
     seed : int
         Recorded in the summary.
+    home_m : tuple of 3 floats
+        The floor point under the vehicle at the start, world ENU (m); the planes' positions
+        are relative to it, whatever the autopilot's local frame.
     max_time_s : float
         Wall-time limit (s).
     observers : sequence of RunObserver
@@ -67,7 +71,7 @@ def fly(
     RunResult
         Judged from the vehicle's belief; ``aborted`` says why the run ended early.
     """
-    node = LandingNode(cfg, targets_at(planes), link, servo)
+    node = LandingNode(cfg, targets_at(planes), link, servo, home_m)
     judge = LandingJudge(cfg, [p.centre_m for p in planes])
     series = SeriesRecorder()
     report = getattr(servo, "report", None)

@@ -18,6 +18,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from qr01.ports import Odometry
 PX4_MAIN_MODE_OFFBOARD = 6
 PX4_MAIN_MODE_AUTO = 4
 PX4_SUB_MODE_AUTO_LOITER = 3
+PX4_SUB_MODE_AUTO_RTL = 5
 PX4_SUB_MODE_AUTO_LAND = 6
 # ignore acceleration and yaw rate; position (NaN allowed), velocity and yaw are used
 SETPOINT_TYPE_MASK = 64 | 128 | 256 | 2048
@@ -59,12 +61,43 @@ def px4_main_mode(custom_mode: int) -> int:
     return (custom_mode >> 16) & 0xFF
 
 
+_MAIN_MODES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+}
+_AUTO_MODES = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4's name of a custom mode, e.g. ``OFFBOARD`` or ``AUTO.RTL``."""
+    main, sub = px4_main_mode(custom_mode), (custom_mode >> 24) & 0xFF
+    name = _MAIN_MODES.get(main, f"mode {main}")
+    return f"{name}.{_AUTO_MODES.get(sub, sub)}" if main == PX4_MAIN_MODE_AUTO else name
+
+
 @dataclass
 class _State:
     last_heartbeat: float = -math.inf
     armed: bool = False
     custom_mode: int = 0
-    landed: bool = True
+    landed: bool | None = None  # unknown until the first EXTENDED_SYS_STATE
+    system_status: int = 0
+    prearm_ok: bool | None = None  # SYS_STATUS's pre-arm check bit, where PX4 reports it
     position_ned: tuple[float, float, float] | None = None
     velocity_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quat_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
@@ -101,9 +134,11 @@ class MavlinkVehicle:
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
         self.state = _State()
         self._lock = threading.Lock()
-        self._acks: dict[int, int] = {}
+        self._acks: dict[int, list[tuple[float, int]]] = {}  # command -> [(received, result)]
+        self._texts: list[tuple[float, str]] = []  # STATUSTEXT warnings, newest last
         self._setpoint: PositionSetpoint | None = None
-        self._target = (1, 1)
+        self._target: tuple[int, int] | None = None  # the autopilot we fly: (system, component)
+        self.refusal: str | None = None
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._reader, daemon=True),
@@ -122,24 +157,56 @@ class MavlinkVehicle:
                 continue
             if msg is None:
                 continue
-            kind = msg.get_type()
-            s = self.state
-            if kind == "HEARTBEAT" and msg.autopilot != m.MAV_AUTOPILOT_INVALID:
-                s.last_heartbeat = time.monotonic()
-                s.armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
-                s.custom_mode = msg.custom_mode
-                self._target = (msg.get_srcSystem(), msg.get_srcComponent())
-            elif kind == "LOCAL_POSITION_NED":
-                s.position_ned = (msg.x, msg.y, msg.z)
-                s.velocity_ned = (msg.vx, msg.vy, msg.vz)
-                s.time_boot_s = msg.time_boot_ms / 1000.0
-            elif kind == "ATTITUDE_QUATERNION":
-                s.quat_ned_frd = (msg.q1, msg.q2, msg.q3, msg.q4)
-                s.rates_frd = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            elif kind == "EXTENDED_SYS_STATE":
-                s.landed = msg.landed_state == m.MAV_LANDED_STATE_ON_GROUND
-            elif kind == "COMMAND_ACK":
-                self._acks[msg.command] = msg.result
+            self._take(msg, m)
+
+    def _take(self, msg: Any, m: Any) -> None:
+        """One message from the link: only the chosen autopilot's count."""
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "HEARTBEAT" and self._target is None and self._is_autopilot(msg, m):
+            self._target = src  # the first autopilot heard is the one we fly
+        if src != self._target:
+            return
+        s = self.state
+        if kind == "HEARTBEAT":
+            if not self._is_autopilot(msg, m):
+                return
+            s.last_heartbeat = time.monotonic()
+            s.armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
+            s.custom_mode = msg.custom_mode
+            s.system_status = msg.system_status
+        elif kind == "LOCAL_POSITION_NED":
+            s.position_ned = (msg.x, msg.y, msg.z)
+            s.velocity_ned = (msg.vx, msg.vy, msg.vz)
+            s.time_boot_s = msg.time_boot_ms / 1000.0
+        elif kind == "ATTITUDE_QUATERNION":
+            s.quat_ned_frd = (msg.q1, msg.q2, msg.q3, msg.q4)
+            s.rates_frd = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        elif kind == "EXTENDED_SYS_STATE":
+            s.landed = msg.landed_state == m.MAV_LANDED_STATE_ON_GROUND
+        elif kind == "SYS_STATUS":
+            bit = m.MAV_SYS_STATUS_PREARM_CHECK
+            if msg.onboard_control_sensors_present & bit:
+                s.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
+        elif kind == "STATUSTEXT" and msg.severity <= m.MAV_SEVERITY_WARNING:
+            self._texts = [*self._texts[-9:], (time.monotonic(), str(msg.text))]
+        elif kind == "COMMAND_ACK" and self._for_us(msg):
+            self._acks.setdefault(msg.command, []).append((time.monotonic(), msg.result))
+
+    @staticmethod
+    def _is_autopilot(msg: Any, m: Any) -> bool:
+        """A heartbeat of a flight controller (not a ground station, camera or companion)."""
+        return (
+            msg.autopilot != m.MAV_AUTOPILOT_INVALID
+            and msg.type not in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER)
+            and msg.get_srcComponent() == m.MAV_COMP_ID_AUTOPILOT1
+        )
+
+    @staticmethod
+    def _for_us(msg: Any) -> bool:
+        """An ack addressed to this companion (PX4 fills the target; 0 means everyone)."""
+        ts, tc = getattr(msg, "target_system", 0), getattr(msg, "target_component", 0)
+        return (ts in (0, COMPANION_SYSID)) and (tc in (0, COMPANION_COMPID))
 
     def _writer(self) -> None:
         m = self._mavutil.mavlink
@@ -157,7 +224,7 @@ class MavlinkVehicle:
                         m.MAV_STATE_ACTIVE,
                     )
                     next_hb = now + 1.0
-                if self._setpoint is not None:
+                if self._setpoint is not None and self._target is not None:
                     self._send_setpoint(self._setpoint)
             self._stop.wait(period)
 
@@ -167,8 +234,7 @@ class MavlinkVehicle:
         vel = enu_to_ned(sp.velocity_mps)
         self.conn.mav.set_position_target_local_ned_send(
             int(self.state.time_boot_s * 1000) & 0xFFFFFFFF,
-            self._target[0],
-            self._target[1],
+            *self._target,
             m.MAV_FRAME_LOCAL_NED,
             SETPOINT_TYPE_MASK,
             float(pos[0]),
@@ -196,29 +262,47 @@ class MavlinkVehicle:
 
     @property
     def landed(self) -> bool:
-        return self.state.landed
+        """PX4's land detector says on the ground (False until its first EXTENDED_SYS_STATE)."""
+        return bool(self.state.landed)
 
     @property
     def offboard(self) -> bool:
         """Whether PX4 reports the OFFBOARD main mode."""
         return px4_main_mode(self.state.custom_mode) == PX4_MAIN_MODE_OFFBOARD
 
+    @property
+    def mode(self) -> str:
+        """PX4's mode name, e.g. ``OFFBOARD`` or ``AUTO.RTL``."""
+        return px4_mode_name(self.state.custom_mode)
+
+    def not_ready(self) -> str | None:
+        """What the autopilot has not yet told us for a flight (None: ready)."""
+        s = self.state
+        if self.lost:
+            return "no heartbeat"
+        if s.position_ned is None:
+            return "no local position (LOCAL_POSITION_NED)"
+        if s.landed is None:
+            return "no landed state (EXTENDED_SYS_STATE)"
+        if s.prearm_ok is False:
+            return "pre-arm checks failing (SYS_STATUS)"
+        return None
+
     def wait_for_autopilot(self, timeout_s: float = 30.0) -> None:
-        """Block until the autopilot's heartbeat and local position arrive.
+        """Block until the autopilot is ready for a flight: heartbeat, local position, landed
+        state and, where PX4 reports it, passing pre-arm checks.
 
         Raises
         ------
         LinkError
-            If nothing arrives within ``timeout_s``.
+            Naming what is still missing after ``timeout_s``.
         """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if not self.lost and self.state.position_ned is not None:
+            if self.not_ready() is None:
                 return
             time.sleep(0.05)
-        raise LinkError(
-            f"no PX4 heartbeat and local position on {self.url} within {timeout_s:.0f} s"
-        )
+        raise LinkError(f"PX4 on {self.url} not ready within {timeout_s:.0f} s: {self.not_ready()}")
 
     def odometry(self) -> Odometry | None:
         """Latest state in ENU/FLU, or None before the first LOCAL_POSITION_NED."""
@@ -239,35 +323,66 @@ class MavlinkVehicle:
         """Replace the streamed set-point (sent at once and then at ``stream_hz``)."""
         with self._lock:
             self._setpoint = sp
-            self._send_setpoint(sp)
+            if self._target is not None:
+                self._send_setpoint(sp)
 
     def _command(self, command: int, *params: float, timeout_s: float = 1.5) -> bool:
+        """COMMAND_LONG to the autopilot; True once it acknowledges ACCEPTED.
+
+        Only acks addressed to us and received after the request count (PX4 sends two per mode
+        change: a late one must not answer the next request); IN_PROGRESS means wait on. On a
+        refusal :attr:`refusal` says why: the result and PX4's STATUSTEXT of the moment.
+        """
         m = self._mavutil.mavlink
+        if self._target is None:
+            self.refusal = "no autopilot heard yet"
+            return False
         p = list(params) + [0.0] * (7 - len(params))
-        self._acks.pop(command, None)
+        sent = time.monotonic()
         with self._lock:
             self.conn.mav.command_long_send(self._target[0], self._target[1], command, 0, *p)
-        deadline = time.monotonic() + timeout_s
+        deadline = sent + timeout_s
+        result = None
         while time.monotonic() < deadline:
-            if command in self._acks:
-                return self._acks.pop(command) == m.MAV_RESULT_ACCEPTED
+            fresh = [r for t, r in self._acks.get(command, []) if t >= sent]
+            final = [r for r in fresh if r != m.MAV_RESULT_IN_PROGRESS]
+            if final:
+                result = final[0]
+                break
             time.sleep(0.01)
+        self._acks.pop(command, None)
+        if result == m.MAV_RESULT_ACCEPTED:
+            self.refusal = None
+            return True
+        time.sleep(0.1)  # PX4 says why in a STATUSTEXT right after the ack
+        what = "no answer" if result is None else m.enums["MAV_RESULT"][result].name
+        texts = [txt for t, txt in self._texts if t >= sent - 0.5]
+        self.refusal = f"{what}: {texts[-1]}" if texts else what
         return False
 
     def set_offboard(self, time_s: float) -> bool:
         """MAV_CMD_DO_SET_MODE to PX4's OFFBOARD; True if acknowledged as accepted."""
         m = self._mavutil.mavlink
-        return self._command(
+        ok = self._command(
             m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD
         )
+        if ok:  # until the next heartbeat says so itself (acks and heartbeats come in order)
+            self.state.custom_mode = px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
+        return ok
 
     def arm(self) -> bool:
         """MAV_CMD_COMPONENT_ARM_DISARM with param1 = 1."""
-        return self._command(self._mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        ok = self._command(self._mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        if ok:
+            self.state.armed = True
+        return ok
 
     def disarm(self) -> bool:
         """MAV_CMD_COMPONENT_ARM_DISARM with param1 = 0 (PX4 refuses it in the air)."""
-        return self._command(self._mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+        ok = self._command(self._mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+        if ok:
+            self.state.armed = False
+        return ok
 
     def close(self) -> None:
         """Stop the threads and close the connection."""

@@ -193,7 +193,12 @@ def airframe_params(cfg: VehicleConfig, air: Airframe | None = None) -> list[Px4
         Px4Param("LNDMC_XY_VEL_MAX", ap.land_xy_vel_max_mps),
         Px4Param("LNDMC_ROT_MAX", ap.land_rot_max_dps),
         Px4Param("COM_OF_LOSS_T", ap.offboard_loss_timeout_s),
-        Px4Param("COM_OBL_RC_ACT", 5, "offboard loss: Hold, as QR01's autopilot"),
+        Px4Param(
+            "COM_OBL_RC_ACT",
+            {"return": 3, "land": 4, "hold": 5}[ap.offboard_loss_action],
+            f"offboard loss: {ap.offboard_loss_action}, as QR01's autopilot",
+        ),
+        Px4Param("RTL_RETURN_ALT", ap.return_altitude_m, "as QR01's autopilot"),
         Px4Param("COM_RC_IN_MODE", 4, "no manual control: offboard needs no remote"),
         Px4Param("COM_RCL_EXCEPT", 4, "bit 2: no manual-control-loss failsafe in offboard"),
         Px4Param("NAV_DLL_ACT", 0, "no GCS-loss failsafe"),

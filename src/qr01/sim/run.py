@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Sequence
 
 from qr01.config import VehicleConfig
-from qr01.control.autopilot import Autopilot
+from qr01.control.autopilot import Autopilot, Mode
 from qr01.control.mission import targets_at
 from qr01.control.node import LandingNode
 from qr01.log.series import PHASES, SeriesRecorder
@@ -51,8 +51,21 @@ class SimVehicle:
         return self.autopilot.armed
 
     @property
+    def offboard(self) -> bool:
+        return self.autopilot.mode == Mode.OFFBOARD
+
+    @property
+    def mode(self) -> str:
+        return self.autopilot.mode.value
+
+    @property
     def landed(self) -> bool:
         return self.autopilot.landed
+
+    @property
+    def refusal(self) -> str | None:
+        rejected = self.autopilot.events.rejected
+        return rejected[-1] if rejected else None
 
 
 def run_mission(
@@ -84,7 +97,7 @@ def run_mission(
     sim = Simulator(cfg, scenario, gear)
     autopilot = Autopilot(cfg, airframe_of(sim))
     targets = targets_at(scenario.planes)
-    node = LandingNode(cfg, targets, SimVehicle(autopilot), servo=sim)
+    node = LandingNode(cfg, targets, SimVehicle(autopilot), sim, scenario.start_m)
     nstep = sim.control_steps
     budget = max_time_s or 60.0 + 90.0 * len(targets)
     series = SeriesRecorder()

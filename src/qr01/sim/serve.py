@@ -22,8 +22,11 @@ from __future__ import annotations
 import math
 import os
 import signal
+import threading
 import time
 from typing import Any
+
+import numpy as np
 
 from qr01.config import VehicleConfig
 from qr01.control.autopilot import Autopilot, Mode
@@ -34,6 +37,7 @@ from qr01.hw.mavlink_link import (
     PX4_MAIN_MODE_OFFBOARD,
     PX4_SUB_MODE_AUTO_LAND,
     PX4_SUB_MODE_AUTO_LOITER,
+    PX4_SUB_MODE_AUTO_RTL,
     SERVE_URL,
     px4_custom_mode,
 )
@@ -54,6 +58,8 @@ def _mode_of(autopilot: Autopilot) -> int:
         return px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
     if autopilot.mode == Mode.LAND:
         return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND)
+    if autopilot.mode == Mode.RETURN:
+        return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_RTL)
     return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
 
 
@@ -98,6 +104,8 @@ class Px4SimServer:
             url, source_system=PX4_SYSID, source_component=PX4_COMPID
         )
         self.devices = DeviceServer(self.sim, devices_port, len(scenario.planes))
+        self._origin = np.asarray(cfg.serve.local_origin_m, dtype=float)
+        self._requester = (0, 0)
         self.client_timeout_s = client_timeout_s
         self.client_seen_wall: float | None = None
         self._stop = False
@@ -106,37 +114,48 @@ class Px4SimServer:
     # ------------------------------------------------------------------ MAVLink in
     def _ack(self, command: int, ok: bool) -> None:
         result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
-        self.conn.mav.command_ack_send(command, result)
+        self._send_ack(command, result)
+
+    def _send_ack(self, command: int, result: int, copies: int = 1) -> None:
+        """COMMAND_ACK addressed to the requester, as PX4 does (``copies``: PX4 acks a mode
+        change twice)."""
+        to = self._requester
+        for _ in range(copies):
+            self.conn.mav.command_ack_send(command, result, 0, 0, to[0], to[1])
 
     def _handle(self, msg: Any) -> None:
         kind, t = msg.get_type(), self.sim.time_s
         if kind == "HEARTBEAT":
             self.client_seen_wall = time.monotonic()
         elif kind == "COMMAND_LONG":
+            self._requester = (msg.get_srcSystem(), msg.get_srcComponent())
             if msg.command == self.m.MAV_CMD_COMPONENT_ARM_DISARM:
                 ok = self.autopilot.arm() if msg.param1 > 0.5 else self.autopilot.disarm()
                 self._ack(msg.command, ok)
             elif msg.command == self.m.MAV_CMD_DO_SET_MODE:
-                main = int(msg.param2)
+                main = int(msg.param2) if math.isfinite(msg.param2) else -1
+                sub = int(msg.param3) if math.isfinite(msg.param3) else -1
                 if main == PX4_MAIN_MODE_OFFBOARD:
-                    self._ack(msg.command, self.autopilot.set_offboard(t))
-                elif main == PX4_MAIN_MODE_AUTO and int(msg.param3) == PX4_SUB_MODE_AUTO_LAND:
+                    ok = self.autopilot.set_offboard(t)
+                elif main == PX4_MAIN_MODE_AUTO and sub == PX4_SUB_MODE_AUTO_LAND:
                     self.autopilot.land()
-                    self._ack(msg.command, True)
+                    ok = True
                 else:
-                    self._ack(msg.command, False)
+                    ok = False
+                result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
+                self._send_ack(msg.command, result, self.cfg.serve.mode_change_acks)
             else:
-                self.conn.mav.command_ack_send(msg.command, self.m.MAV_RESULT_UNSUPPORTED)
+                self._send_ack(msg.command, self.m.MAV_RESULT_UNSUPPORTED)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.autopilot.send_setpoint(self._setpoint(msg), t)
 
-    @staticmethod
-    def _setpoint(msg: Any) -> PositionSetpoint:
+    def _setpoint(self, msg: Any) -> PositionSetpoint:
         mask = msg.type_mask
         pos = [math.nan if mask & bit else v for bit, v in ((1, msg.x), (2, msg.y), (4, msg.z))]
         vel = [0.0 if mask & bit else v for bit, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz))]
         yaw = 0.0 if mask & 1024 else yaw_ned_to_enu(msg.yaw)
-        return PositionSetpoint(ned_to_enu(pos), yaw, ned_to_enu(vel))
+        world = ned_to_enu(pos) + self._origin  # served local frame -> the simulator's world
+        return PositionSetpoint(world, yaw, ned_to_enu(vel))
 
     def _poll_mavlink(self) -> None:
         while True:
@@ -161,14 +180,18 @@ class Px4SimServer:
 
     def _send_state(self) -> None:
         o = self.sim.odometry()
-        ms = int(self.sim.time_s * 1000)
-        p, v = enu_to_ned(o.position_m), enu_to_ned(o.velocity_mps)
+        ms = self._time_boot_ms()
+        p, v = enu_to_ned(o.position_m - self._origin), enu_to_ned(o.velocity_mps)
         self.conn.mav.local_position_ned_send(ms, *(float(x) for x in p), *(float(x) for x in v))
         q = quat_enu_flu_to_ned_frd(o.quat_wxyz)
         w = o.angular_velocity_radps
         self.conn.mav.attitude_quaternion_send(
             ms, *(float(x) for x in q), float(w[0]), -float(w[1]), -float(w[2])
         )
+
+    def _time_boot_ms(self) -> int:
+        """PX4's clock: time since boot, which did not start with the simulation."""
+        return int((self.cfg.serve.boot_time_s + self.sim.time_s) * 1000) & 0xFFFFFFFF
 
     def _send_sys_state(self) -> None:
         landed = (
@@ -184,8 +207,9 @@ class Px4SimServer:
 
     def run(self, max_time_s: float = 3600.0) -> dict[str, Any]:
         """Serve until the client leaves (or a signal, or ``max_time_s``); return the summary."""
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: setattr(self, "_stop", True))
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: setattr(self, "_stop", True))
         ctrl_dt = 1.0 / self.cfg.autopilot.control_hz
         nstep = max(1, round(ctrl_dt / self.sim.timestep_s))
         ctrl_dt = nstep * self.sim.timestep_s

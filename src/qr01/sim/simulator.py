@@ -15,7 +15,8 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.control.flight import Airframe
-from qr01.gear.linkage import LinkageGeometry, forward, forward_scalar
+from qr01.control.leg_controller import rest_height_m
+from qr01.gear.linkage import LinkageGeometry, forward_scalar
 from qr01.perception.frame import ToFFrame
 from qr01.ports import Odometry
 from qr01.sim.model import GearMode, build, gear_state
@@ -111,9 +112,7 @@ class Simulator:
     # ------------------------------------------------------------------ reset
     def rest_height_m(self, servo_rad: float = 0.0) -> float:
         """Base height at which the pads touch level ground for a servo angle (m)."""
-        pose = forward(self.geometry, servo_rad)
-        lowest = min(pose.left_pad[1], pose.right_pad[1])
-        return -(self.cfg.gear.servo_axis_body_m[2] + lowest) + self.cfg.gear.pad_radius_m
+        return rest_height_m(self.cfg, servo_rad)
 
     def reset(
         self,

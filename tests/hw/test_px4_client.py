@@ -1,0 +1,315 @@
+"""The onboard client against what real PX4 SITL does (issue: real PX4 in the loop).
+
+Each test is one defect seen with PX4 main (v1.17-dev) and pins the fixed behaviour: the
+MAVLink client against a bare pymavlink peer that plays PX4's side, the mission against a
+scripted vehicle (tests/control/test_node.py's world). The touchdown speed that PX4's land
+detector needs is pinned in tests/control/test_autopilot.py.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+from conftest import free_udp_port
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from qr01.hw.mavlink_link import (
+    COMPANION_COMPID,
+    COMPANION_SYSID,
+    PX4_MAIN_MODE_AUTO,
+    PX4_MAIN_MODE_OFFBOARD,
+    PX4_SUB_MODE_AUTO_RTL,
+    LinkError,
+    MavlinkVehicle,
+    px4_custom_mode,
+    px4_mode_name,
+)
+
+M = mavutil.mavlink
+
+
+class Peer:
+    """PX4's side: heartbeats (from any system/component asked), scripted answers."""
+
+    def __init__(self, port: int, sysid: int = 1, compid: int = 1):
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid
+        )
+        self.received: list = []
+        self.answer = None  # callable(msg) -> None, run for every COMMAND_LONG
+        self.custom_mode = 0
+        self.armed = False
+        self.extended = True
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def heartbeat(self, conn=None, mav_type=M.MAV_TYPE_QUADROTOR, armed=None):
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed if armed is None else armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        (conn or self.conn).mav.heartbeat_send(
+            mav_type, M.MAV_AUTOPILOT_PX4, base, self.custom_mode, M.MAV_STATE_STANDBY
+        )
+
+    def ack(self, command, result, target=(COMPANION_SYSID, COMPANION_COMPID)):
+        self.conn.mav.command_ack_send(command, result, 0, 0, target[0], target[1])
+
+    def _run(self):
+        next_hb = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_hb:
+                self.heartbeat()
+                self.conn.mav.local_position_ned_send(1000, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0)
+                if self.extended:
+                    self.conn.mav.extended_sys_state_send(0, M.MAV_LANDED_STATE_ON_GROUND)
+                next_hb = time.monotonic() + 0.2
+            msg = self.conn.recv_match(blocking=True, timeout=0.01)
+            if msg is None:
+                continue
+            self.received.append(msg)
+            if msg.get_type() == "COMMAND_LONG" and self.answer is not None:
+                self.answer(msg)
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.conn.close()
+
+
+@pytest.fixture
+def px4():
+    port = free_udp_port()
+    peer = Peer(port)
+    link = MavlinkVehicle(f"udpin:127.0.0.1:{port}")
+    yield peer, link, port
+    link.close()
+    peer.close()
+
+
+def _settle(link, seconds=0.6):
+    time.sleep(seconds)
+    return link
+
+
+def test_refusals_are_shown_with_px4s_reason(px4):
+    # defect 4: PX4 denies arming and says why in a STATUSTEXT; the client must show it
+    peer, link, _ = px4
+
+    def deny(msg):
+        peer.ack(msg.command, M.MAV_RESULT_DENIED)
+        peer.conn.mav.statustext_send(
+            M.MAV_SEVERITY_CRITICAL, b"Arming denied: Resolve system health failures first"
+        )
+
+    peer.answer = deny
+    _settle(link)
+    assert link.arm() is False
+    assert link.refusal.startswith("MAV_RESULT_DENIED")
+    assert "Resolve system health failures" in link.refusal
+
+
+def test_acks_for_another_system_and_in_progress_do_not_answer(px4):
+    # defect 6: an ack addressed elsewhere, or IN_PROGRESS, is not the answer
+    peer, link, _ = px4
+
+    def answer(msg):
+        peer.ack(msg.command, M.MAV_RESULT_ACCEPTED, target=(42, 1))  # someone else's
+        peer.ack(msg.command, M.MAV_RESULT_IN_PROGRESS)
+        time.sleep(0.2)
+        peer.ack(msg.command, M.MAV_RESULT_DENIED)
+
+    peer.answer = answer
+    _settle(link)
+    assert link.set_offboard(0.0) is False
+    assert link.refusal.startswith("MAV_RESULT_DENIED")
+
+
+def test_a_stale_second_ack_does_not_answer_the_next_request(px4):
+    # defect 6: PX4 acks a mode change twice; the late copy must not answer the next one
+    peer, link, _ = px4
+    calls = []
+
+    def answer(msg):
+        calls.append(msg)
+        if len(calls) == 1:
+            peer.ack(msg.command, M.MAV_RESULT_ACCEPTED)
+            peer.custom_mode = px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)
+            time.sleep(0.05)
+            peer.ack(msg.command, M.MAV_RESULT_ACCEPTED)  # the second copy, late
+        # the second request is not answered at all
+
+    peer.answer = answer
+    _settle(link)
+    assert link.set_offboard(0.0) is True
+    time.sleep(0.3)
+    assert link.set_offboard(0.0) is False and link.refusal == "no answer"
+
+
+def test_only_the_chosen_autopilot_counts(px4):
+    # defect 7: heartbeats from another system or a ground station change nothing
+    peer, link, port = px4
+    _settle(link)
+    gcs = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=255, source_component=190
+    )
+    other = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{port}", source_system=99, source_component=1
+    )
+    try:
+        for _ in range(10):
+            peer.heartbeat(gcs, mav_type=M.MAV_TYPE_GCS, armed=True)
+            peer.heartbeat(other, armed=True)
+            other.mav.extended_sys_state_send(0, M.MAV_LANDED_STATE_IN_AIR)
+            time.sleep(0.02)
+        time.sleep(0.2)
+        assert link.armed is False and link.landed is True
+    finally:
+        gcs.close()
+        other.close()
+
+
+def test_landed_is_unknown_until_px4_says_so():
+    # defect 8: before the first EXTENDED_SYS_STATE the vehicle is not known to be landed,
+    # and the wait for the autopilot names what is missing
+    port = free_udp_port()
+    peer = Peer(port)
+    peer.extended = False
+    link = MavlinkVehicle(f"udpin:127.0.0.1:{port}")
+    try:
+        _settle(link)
+        assert link.landed is False
+        with pytest.raises(LinkError, match="EXTENDED_SYS_STATE"):
+            link.wait_for_autopilot(timeout_s=0.5)
+        peer.extended = True
+        link.wait_for_autopilot(timeout_s=3.0)
+        assert link.landed is True
+    finally:
+        link.close()
+        peer.close()
+
+
+def test_mode_names_as_px4_calls_them():
+    assert px4_mode_name(px4_custom_mode(PX4_MAIN_MODE_OFFBOARD)) == "OFFBOARD"
+    assert px4_mode_name(px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_RTL)) == "AUTO.RTL"
+
+
+# ------------------------------------------------------------------ the mission's side
+
+
+@pytest.fixture
+def scripted(cfg):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from control import test_node
+
+    return test_node
+
+
+def _fly(cfg, node, vehicle, world, scripted, seconds, on_step=None):
+    import numpy as np
+
+    from qr01.geometry import rotation_z
+    from qr01.perception.zones import ZoneGeometry
+    from qr01.ports import ToFFrame
+
+    zones = ZoneGeometry.from_config(cfg.tof)
+    dt = scripted.DT
+    k0 = getattr(node, "_k", 0)
+    for k in range(k0, k0 + round(seconds / dt)):
+        t = k * dt
+        frame = None
+        if k % 10 == 0:
+            r = rotation_z(vehicle.yaw)
+            origin = vehicle.pos + r @ zones.origin_body_m
+            dist = world.cast(origin, zones.point_dirs_body @ r.T)
+            frame = ToFFrame.from_arrays(dist * 1000.0, np.full(64, 5), t)
+        node.step(t, vehicle.odometry(t), frame)
+        if on_step is not None:
+            on_step(t)
+        vehicle.step(dt)
+        if node.done:
+            break
+    node._k = k + 1
+
+
+def test_a_mode_change_qr01_did_not_ask_for_ends_the_attempt_at_once(cfg, scripted):
+    # defect 2: PX4 went to a failsafe; QR01 kept streaming 5 m set-points for 240 s
+    world = scripted.World(10.0, 0.0)
+    vehicle = scripted.FakeVehicle(cfg, world)
+    node = scripted.LandingNode(cfg, [scripted.Target(*scripted.CENTRE)], vehicle, vehicle)
+    _fly(cfg, node, vehicle, world, scripted, 6.0)
+    assert node.mission.phase.value in ("takeoff", "transit")
+    vehicle.offboard = False  # PX4 switched to a failsafe by itself
+    _fly(cfg, node, vehicle, world, scripted, 0.1)
+    a = node.mission.s.attempts[0]
+    assert node.done and a.outcome == "aborted" and "left offboard" in a.reason
+    assert node.mission.s.ended == a.reason
+
+
+def test_arming_is_retried_with_back_off_and_the_reason_kept(cfg, scripted):
+    # defect 4: 91 arming attempts in 2.2 s, each refused; the reason never shown
+    world = scripted.World(10.0, 0.0)
+    vehicle = scripted.FakeVehicle(cfg, world)
+    tries = []
+
+    def refuse():
+        tries.append(vehicle.pos.copy())
+        return False
+
+    vehicle.arm = refuse
+    vehicle.refusal = "MAV_RESULT_DENIED: Arming denied: Resolve system health failures first"
+    node = scripted.LandingNode(cfg, [scripted.Target(*scripted.CENTRE)], vehicle, vehicle)
+    _fly(cfg, node, vehicle, world, scripted, 3.2)
+    assert 3 <= len(tries) <= 4  # once a second (mission.arm_retry_s), not at 25 Hz
+    assert node.mission.s.arm_refusals[-1] == vehicle.refusal
+
+
+def test_no_take_off_without_tof_frames(cfg, scripted):
+    # defect 8: a run took off without frames and aborted at the plane: "no plane estimate"
+    import numpy as np
+
+    world = scripted.World(10.0, 0.0)
+    vehicle = scripted.FakeVehicle(cfg, world)
+    node = scripted.LandingNode(cfg, [scripted.Target(*scripted.CENTRE)], vehicle, vehicle)
+    for k in range(300):
+        node.step(k * scripted.DT, vehicle.odometry(k * scripted.DT), None)
+    assert not vehicle.armed and node.mission.phase.value == "arm"
+    assert np.isfinite(vehicle.pos).all()
+
+
+def test_heights_are_relative_to_where_the_vehicle_armed(cfg, scripted):
+    # defect 5: PX4's local z at rest was +0.52, -0.18, -0.50 m: not the ground
+    import numpy as np
+
+    world = scripted.World(10.0, 0.0)
+    vehicle = scripted.FakeVehicle(cfg, world)
+    offset = np.array([0.3, -0.2, -0.5])
+    inner = vehicle.odometry
+
+    def shifted(t):
+        o = inner(t)
+        return type(o)(t, o.position_m + offset, *list(vars(o).values())[2:])
+
+    vehicle.odometry = shifted
+    seen = []
+    send = vehicle.send_setpoint
+
+    def record(sp, t):
+        seen.append(sp.position_m.copy())
+        send(type(sp)(sp.position_m - offset, sp.yaw_rad, sp.velocity_mps), t)
+
+    vehicle.send_setpoint = record
+    node = scripted.LandingNode(cfg, [scripted.Target(*scripted.CENTRE)], vehicle, vehicle)
+    _fly(cfg, node, vehicle, world, scripted, 40.0)
+    # the cruise set-point went out in the vehicle's frame: cruise height plus its offset
+    cruise = [p for p in seen if abs(p[2] - (cfg.mission.cruise_altitude_m + offset[2])) < 1e-9]
+    assert cruise, "no set-point at cruise height in the vehicle's frame"
+    assert node.mission.s.frame_offset_m == pytest.approx(tuple(offset), abs=1e-3)
