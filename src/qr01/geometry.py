@@ -29,11 +29,15 @@ __all__ = [
     "quat_canonical",
     "quat_conj",
     "quat_from_matrix",
+    "quat_from_rotvec",
     "quat_from_two_vectors",
     "quat_mul",
+    "quat_rotate",
     "quat_to_matrix",
+    "quat_to_rotvec",
     "rotation_z",
     "rotvec_to_matrix",
+    "skew",
     "tilt_of",
     "wrap_pi",
     "yaw_of",
@@ -155,6 +159,47 @@ def quat_canonical(q: Quat | ArrayLike) -> NDArray[np.float64]:
     """The unit (w, x, y, z) quaternion of the same rotation with w >= 0, shape (4,)."""
     u = np.array(normalize(tuple(float(c) for c in q)))  # type: ignore[arg-type]
     return -u if u[0] < 0.0 else u
+
+
+def quat_from_rotvec(rotvec: Vec) -> Quat:
+    """(w, x, y, z) of a rotation vector (axis times angle, rad); exact also for tiny angles."""
+    x, y, z = rotvec
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-9:  # second order: the unit quaternion of a tiny rotation
+        return normalize((1.0, 0.5 * x, 0.5 * y, 0.5 * z))  # type: ignore[return-value]
+    s = math.sin(0.5 * theta) / theta
+    return (math.cos(0.5 * theta), x * s, y * s, z * s)
+
+
+def quat_to_rotvec(q: Quat) -> Vec:
+    """Rotation vector (axis times angle, rad) of a unit (w, x, y, z) quaternion, the shorter
+    way round; exact also for tiny angles."""
+    w, x, y, z = q
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * math.atan2(n, w) / n if n > 1e-12 else 2.0 / w
+    return (x * scale, y * scale, z * scale)
+
+
+def quat_rotate(q: Quat, v: Vec) -> Vec:
+    """``q v q*``: vector ``v`` rotated by unit quaternion ``q`` (for a world-from-body ``q``,
+    a body vector in the world frame)."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    # t = 2 (q_vec x v); v' = v + w t + q_vec x t
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + y * tz - z * ty,
+        vy + w * ty + z * tx - x * tz,
+        vz + w * tz + x * ty - y * tx,
+    )
+
+
+def skew(v: ArrayLike) -> NDArray[np.float64]:
+    """Cross-product matrix ``[v]x`` (``skew(a) @ b == a x b``), shape (3, 3)."""
+    x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def rotvec_to_matrix(rotvec: ArrayLike) -> NDArray[np.float64]:

@@ -557,6 +557,34 @@ class CameraConfig(_Section):
         return self
 
 
+class EstimatorConfig(_Section):
+    """State estimator of the in-process autopilot (:mod:`qr01.control.estimator`): an
+    error-state EKF on position, velocity, attitude and IMU biases, with PX4 EKF2's parameter
+    names and defaults (PX4-Autopilot src/modules/ekf2/*.yaml). As in EKF2 the process noises
+    are 1-sigma values applied per covariance prediction (at ``predict_hz``), not densities,
+    and a vision covariance is floored at ``ev_pos_noise_m`` / ``ev_ang_noise_rad``
+    (EKF2_EV_NOISE_MD = 0). See docs/localization.md."""
+
+    predict_hz: float = Field(100.0, ge=10.0, le=1000.0, description="1 / EKF2_PREDICT_US.")
+    gyro_noise_radps: float = Field(0.015, gt=0.0, le=1.0, description="EKF2_GYR_NOISE.")
+    accel_noise_mps2: float = Field(0.35, gt=0.0, le=10.0, description="EKF2_ACC_NOISE.")
+    gyro_bias_noise_radps2: float = Field(0.001, ge=0.0, le=1.0, description="EKF2_GYR_B_NOISE.")
+    accel_bias_noise_mps3: float = Field(0.003, ge=0.0, le=1.0, description="EKF2_ACC_B_NOISE.")
+    gyro_bias_init_radps: float = Field(0.1, ge=0.0, le=1.0, description="EKF2_GBIAS_INIT.")
+    accel_bias_init_mps2: float = Field(0.2, ge=0.0, le=5.0, description="EKF2_ABIAS_INIT.")
+    angle_init_rad: float = Field(0.1, gt=0.0, le=1.0, description="EKF2_ANGERR_INIT.")
+    baro_noise_m: float = Field(3.5, gt=0.0, le=20.0, description="EKF2_BARO_NOISE.")
+    gps_pos_noise_m: float = Field(0.5, gt=0.0, le=20.0, description="EKF2_GPS_P_NOISE.")
+    gps_vel_noise_mps: float = Field(0.3, gt=0.0, le=10.0, description="EKF2_GPS_V_NOISE.")
+    ev_pos_noise_m: float = Field(0.1, gt=0.0, le=10.0, description="EKF2_EVP_NOISE.")
+    ev_ang_noise_rad: float = Field(0.1, gt=0.0, le=3.0, description="EKF2_EVA_NOISE.")
+    mag_heading_noise_rad: float = Field(0.3, gt=0.0, le=3.0, description="EKF2_HEAD_NOISE.")
+    gate_sd: float = Field(
+        5.0, ge=1.0, le=100.0, description="EKF2_BARO_GATE, EKF2_GPS_P_GATE, EKF2_EVP_GATE."
+    )
+    heading_gate_sd: float = Field(2.6, ge=1.0, le=100.0, description="EKF2_HDG_GATE.")
+
+
 class VehicleConfig(_Section):
     """The whole vehicle: what `--config my.toml` loads."""
 
@@ -577,3 +605,4 @@ class VehicleConfig(_Section):
     design: DesignConfig = DesignConfig()
     px4: Px4Config = Px4Config()
     camera: CameraConfig = CameraConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
