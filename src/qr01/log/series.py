@@ -46,6 +46,20 @@ COLUMNS = (
     "target",
     "armed",
     "thrust_n",
+    # what the vehicle flew on is x..tilt_deg (the odometry the node saw); the truth beside
+    # it when the loop knows it (simulation with an estimator), and the estimate's 1-sigma
+    "true_x",
+    "true_y",
+    "true_z",
+    "true_vx",
+    "true_vy",
+    "true_vz",
+    "true_yaw",
+    "est_sd_x",
+    "est_sd_y",
+    "est_sd_z",
+    "vision_valid",
+    "vision_tags",
 )
 
 
@@ -58,7 +72,9 @@ class SeriesRecorder:
 
     ``extra`` of :meth:`on_record` may carry ``armed``, ``servo_target`` (the command as the
     actuator clipped it), ``servo_actual``, ``leg_left``, ``leg_right``, ``true_slope_deg``,
-    ``true_aspect_deg`` and ``thrust_n``.
+    ``true_aspect_deg`` and ``thrust_n``; with an estimator, the true pose ``true_x`` ..
+    ``true_yaw`` (the odometry's columns are then the estimate), the estimate's position sds
+    ``est_sd_x/y/z`` and the camera's ``vision_valid`` / ``vision_tags`` since the last row.
     """
 
     def __init__(self) -> None:

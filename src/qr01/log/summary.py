@@ -304,6 +304,7 @@ def build_summary(
     time_split_s: dict[str, float] | None = None,
     interrupted: bool = False,
     aborted: str | None = None,
+    localization: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The ``summary.json`` / ``--json`` object of every run.
 
@@ -323,8 +324,12 @@ def build_summary(
         Stopped by a signal before the mission ended.
     aborted : str or None
         Why the run ended early (a lost link, a time limit), None if it ran to the end.
+    localization : dict, optional
+        What the vehicle flew on when it was not the truth (simulation's estimator: mode,
+        camera frames and poses, fused and rejected samples); the key is left out otherwise.
     """
     rtf = sim_time_s / wall_time_s if wall_time_s > 0 else None
+    extra = {} if localization is None else {"localization": localization}
     return {
         "landings": [asdict(o) for o in landings],
         "success": run_success(landings) and aborted is None,
@@ -337,6 +342,7 @@ def build_summary(
         "time_split_s": time_split_s or {},
         "interrupted": interrupted,
         "aborted": aborted,
+        **extra,
     }
 
 
@@ -354,6 +360,7 @@ class RunResult:
     interrupted: bool = False
     source: str = "simulate"
     aborted: str | None = None
+    localization: dict[str, Any] | None = None
 
     @property
     def real_time_factor(self) -> float:
@@ -377,4 +384,5 @@ class RunResult:
             time_split_s=self.time_split_s,
             interrupted=self.interrupted,
             aborted=self.aborted,
+            localization=self.localization,
         )

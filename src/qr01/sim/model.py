@@ -180,6 +180,25 @@ def _actuators_xml(cfg: VehicleConfig, gear: GearMode) -> str:
     return "\n".join(out)
 
 
+def _camera_xml(cfg: VehicleConfig) -> str:
+    """The downward camera (``cfg.camera``) as a MuJoCo camera named ``downcam``.
+
+    MuJoCo's camera looks along its -z with y up in the image; OpenCV's optical frame looks
+    along +z with y down, so its axes are (x_cv, -y_cv, -z_cv). MuJoCo renders a pinhole with
+    square pixels and the principal point at the image centre: ``fovy = 2 atan(H / 2 / fy)``;
+    :class:`qr01.sim.camera_render.CameraRenderer` checks the config matches that.
+    """
+    from qr01.localization.camera import mount_rotation
+
+    c = cfg.camera
+    R = mount_rotation(c.yaw_deg, c.tilt_deg)
+    fovy = math.degrees(2.0 * math.atan(0.5 * c.image_height_px / c.fy_px))
+    return (
+        f'<camera name="downcam" pos="{_v(c.position_body_m)}" '
+        f'xyaxes="{_v(R[:, 0])} {_v(-R[:, 1])}" fovy="{fovy:.9g}"/>'
+    )
+
+
 def vehicle_xml(cfg: VehicleConfig, gear: GearMode | None = None) -> str:
     """The vehicle as an MJCF fragment (a ``<body name="base">`` with a free joint)."""
     gear = gear or cfg.sim.gear
@@ -193,6 +212,7 @@ def vehicle_xml(cfg: VehicleConfig, gear: GearMode | None = None) -> str:
         + f'<geom name="body" type="box" pos="0 0 -0.01" size="{_v(box)}" rgba="0.25 0.25 0.3 1"/>'
         + '<site name="imu" pos="0 0 0" size="0.005"/>'
         + f'<site name="tof" pos="{_v(tof)}" size="0.004" rgba="1 0 0 1"/>'
+        + _camera_xml(cfg)
         + _rotor_xml(cfg)
         + _crank_xml(cfg, geom, gear)
         + _legs_xml(cfg, geom)
@@ -211,9 +231,57 @@ def _plane_xml(i: int, plane: Plane, friction: float) -> str:
     )
 
 
-def scene_xml(cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None = None) -> str:
-    """The full MJCF: options, defaults, floor, the scenario's planes and the vehicle."""
+@dataclass(frozen=True)
+class FloorTexture:
+    """An image laid on the floor, visual only (group 2: neither contacts nor ToF rays).
+
+    Attributes
+    ----------
+    png : str
+        Absolute path of the image (map.png: row 0 to the north, column 0 to the west).
+    origin_m : tuple of 2 floats
+        World (x, y) of the image's south-west corner (m).
+    size_m : tuple of 2 floats
+        Extent along world x and y (m).
+    """
+
+    png: str
+    origin_m: tuple[float, float]
+    size_m: tuple[float, float]
+
+
+#: Height of the floor texture above the floor plane (m), so that they do not z-fight.
+FLOOR_TEXTURE_LIFT_M = 0.0005
+
+
+def _floor_texture_xml(tex: FloorTexture | None) -> tuple[str, str]:
+    """(asset, geom) MJCF of the floor texture, or empty strings."""
+    if tex is None:
+        return "", ""
+    (x0, y0), (w, h) = tex.origin_m, tex.size_m
+    asset = (
+        f'<texture name="tagmap" type="2d" file="{tex.png}"/>'
+        '<material name="tagmap" texture="tagmap" texrepeat="1 1" texuniform="false" '
+        'specular="0" shininess="0" reflectance="0"/>'
+    )
+    geom = (
+        f'<geom name="tagmap" type="plane" pos="{x0 + w / 2:.9g} {y0 + h / 2:.9g} '
+        f'{FLOOR_TEXTURE_LIFT_M}" size="{w / 2:.9g} {h / 2:.9g} 0.05" material="tagmap" '
+        'contype="0" conaffinity="0" group="2"/>'
+    )
+    return asset, geom
+
+
+def scene_xml(
+    cfg: VehicleConfig,
+    scenario: Scenario,
+    gear: GearMode | None = None,
+    floor_texture: FloorTexture | None = None,
+) -> str:
+    """The full MJCF: options, defaults, floor, the scenario's planes and the vehicle (and the
+    tag map on the floor when given)."""
     gear = gear or cfg.sim.gear
+    tex_asset, tex_geom = _floor_texture_xml(floor_texture)
     sim = cfg.sim
     planes = "\n".join(
         _plane_xml(i, p, sim.plane_friction) for i, p in enumerate(scenario.planes, start=1)
@@ -241,6 +309,7 @@ def scene_xml(cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None = No
       width="512" height="512"/>
     <material name="floor" texture="grid" texrepeat="8 8" reflectance="0.05"/>
     <material name="slope" rgba="0.75 0.62 0.45 1"/>
+    {tex_asset}
   </asset>
   <default>
     <default class="world"><geom contype="1" conaffinity="2" group="0"/></default>
@@ -253,6 +322,7 @@ def scene_xml(cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None = No
     <light pos="0 0 6" dir="0 0 -1" directional="true"/>
     <geom name="floor" class="world" type="plane" size="0 0 0.05" material="floor"
       friction="{sim.ground_friction} 0.005 0.0001"/>
+    {tex_geom}
     {planes}
     {vehicle_xml(cfg, gear)}
   </worldbody>
@@ -298,10 +368,15 @@ def hover_thrust_n(model: mujoco.MjModel) -> float:
 HOVER_HEIGHT_M = 1.0
 
 
-def build(cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None = None) -> mujoco.MjModel:
+def build(
+    cfg: VehicleConfig,
+    scenario: Scenario,
+    gear: GearMode | None = None,
+    floor_texture: FloorTexture | None = None,
+) -> mujoco.MjModel:
     """Compile the scene into an ``MjModel`` with a ``hover`` keyframe: level at 1 m, gear at
     servo 0 with the linkage closed, every rotor at the thrust that balances the weight."""
-    spec = mujoco.MjSpec.from_string(scene_xml(cfg, scenario, gear))
+    spec = mujoco.MjSpec.from_string(scene_xml(cfg, scenario, gear, floor_texture))
     model = spec.compile()
     hover = hover_thrust_n(model)
     qpos = model.qpos0.copy()

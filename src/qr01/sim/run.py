@@ -6,6 +6,12 @@ samples at ``tof.rate_hz``), steps the node when a frame came in or a mission ti
 (``mission.rate_hz``) is due, runs the autopilot and steps the physics. At each mission tick
 the physics judge and the observers see the state. Whether a landing succeeded is decided from
 MuJoCo's contacts (:mod:`qr01.sim.judge`), not from the controller's belief.
+
+``localization`` chooses what the autopilot and the node fly on: the simulator's truth, or
+the estimate of :class:`qr01.sim.navigation.Navigation` (IMU, barometer and GPS or AprilTag
+vision into :class:`qr01.control.estimator.Estimator`), stepped at the top of every control
+tick. The judge always sees the truth; the observers get the estimate as the odometry and
+the truth in ``extra`` (``true_*``).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from qr01.log.summary import LandingOutcome, RunResult
 from qr01.ports import Odometry, PositionSetpoint, RunInfo, notify
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import GearMode
+from qr01.sim.navigation import Navigation, check_mode
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
 
@@ -76,6 +83,7 @@ def run_mission(
     max_time_s: float | None = None,
     progress: Callable[[float, str, int], None] | None = None,
     observers: Sequence[object] = (),
+    localization: str = "truth",
 ) -> RunResult:
     """Fly the mission over every plane of ``scenario`` and judge each landing.
 
@@ -90,11 +98,20 @@ def run_mission(
         Called with (simulated time, phase name, plane number) at the mission rate.
     observers : sequence of RunObserver
         Notified at start, per frame, per record and at the end.
+    localization : {"truth", "gps", "vision-model", "vision-render"}
+        What the autopilot and the landing node fly on (:mod:`qr01.sim.navigation`); truth
+        (the default here) is the run as it was before the estimator existed.
+
+    Raises
+    ------
+    qr01.sim.navigation.LocalizationError
+        For an unknown mode or a scenario whose tag map would not fit the tag family.
 
     An interrupt (Ctrl-C) ends the loop cleanly: the result holds what was flown, with
     ``interrupted`` set, so the caller can still write it.
     """
-    sim = Simulator(cfg, scenario, gear)
+    check_mode(localization)
+    sim, nav = _simulator(cfg, scenario, gear, localization)
     autopilot = Autopilot(cfg, airframe_of(sim))
     targets = targets_at(scenario.planes)
     node = LandingNode(cfg, targets, SimVehicle(autopilot), sim, scenario.start_m)
@@ -103,6 +120,8 @@ def run_mission(
     series = SeriesRecorder()
     judge = PhysicsJudge(cfg, scenario)
     split = {"physics": 0.0, "sensing": 0.0, "control": 0.0}
+    if nav is not None:
+        split["estimation"] = 0.0
     info = RunInfo(sim.time_s, sim.gear, scenario.seed, scenario.planes, sim.vehicle_parts(), sim)
     notify(observers, "on_start", info)
     wall0 = time.perf_counter()
@@ -111,20 +130,25 @@ def run_mission(
         while not node.done and sim.time_s < budget:
             t = sim.time_s
             t0 = time.perf_counter()
+            if nav is not None:
+                nav.step(t, autopilot.landed)
+                t_nav = time.perf_counter()
+                split["estimation"] += t_nav - t0
+                t0 = t_nav
             frame = sim.poll()
             t1 = time.perf_counter()
             split["sensing"] += t1 - t0
             if frame is not None or node.mission_due(t):
-                odom = sim.odometry()
+                odom = sim.odometry() if nav is None else nav.odometry(t)
                 out = node.step(t, odom, frame)
                 if frame is not None and observers:
                     notify(observers, "on_frame", t, frame, out.leg)
                 if out.mission_ticked:
-                    _on_tick(t, odom, sim, node, judge, series, autopilot, scenario, observers)
+                    _on_tick(t, odom, sim, node, judge, series, autopilot, scenario, observers, nav)
                     if progress is not None:
                         plane = min(node.mission.s.target_index + 1, len(targets))
                         progress(t, out.phase.value, plane)
-            p, v, q, w = sim.state_lists()
+            p, v, q, w = sim.state_lists() if nav is None else nav.state_lists()
             sim.set_rotor_thrusts(autopilot.update(t, p, v, q, w))
             t0 = time.perf_counter()
             split["control"] += t0 - t1
@@ -132,13 +156,34 @@ def run_mission(
             split["physics"] += time.perf_counter() - t0
     except KeyboardInterrupt:
         interrupted = True
+    finally:
+        if nav is not None:
+            nav.close()
     wall = time.perf_counter() - wall0
     landings = judge.outcomes(cfg, scenario.planes, node.mission.s.attempts)
     result = RunResult(
         landings, sim.time_s, wall, series.arrays(), sim.gear, scenario.seed, split, interrupted
     )
+    if nav is not None:
+        result.localization = nav.summary()
     notify(observers, "on_finish", result)
     return result
+
+
+def _simulator(
+    cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None, localization: str
+) -> tuple[Simulator, Navigation | None]:
+    """The simulator (with the tag map on the floor when rendering) and its navigation."""
+    if localization == "truth":
+        return Simulator(cfg, scenario, gear), None
+    if localization != "vision-render":
+        sim = Simulator(cfg, scenario, gear)
+        return sim, Navigation(cfg, scenario, sim, localization)
+    from qr01.sim.vision import floor_map
+
+    tag_map, placement, texture = floor_map(scenario)
+    sim = Simulator(cfg, scenario, gear, floor_texture=texture)
+    return sim, Navigation(cfg, scenario, sim, localization, tag_map, placement)
 
 
 def _on_tick(
@@ -151,12 +196,16 @@ def _on_tick(
     autopilot: Autopilot,
     scenario: Scenario,
     observers: Sequence[object],
+    nav: Navigation | None = None,
 ) -> None:
-    """Judge and record at a mission tick."""
-    judge.observe_sim(sim, autopilot.armed, odom)
+    """Judge (on the truth) and record (the node's odometry, the truth in ``extra``)."""
+    truth = odom if nav is None else sim.odometry()
+    judge.observe_sim(sim, autopilot.armed, truth)
     i = min(node.mission.s.target_index, len(scenario.planes) - 1)
     plane = scenario.planes[i]
-    extra = sim.truth()
+    extra: dict[str, object] = dict(sim.truth())
+    if nav is not None:
+        extra.update(nav.record(truth))
     extra.update(
         armed=float(autopilot.armed),
         true_slope_deg=plane.slope_deg,

@@ -19,7 +19,7 @@ from qr01.control.leg_controller import rest_height_m
 from qr01.gear.linkage import LinkageGeometry, forward_scalar
 from qr01.perception.frame import ToFFrame
 from qr01.ports import Odometry
-from qr01.sim.model import GearMode, build, gear_state
+from qr01.sim.model import FloorTexture, GearMode, build, gear_state
 from qr01.sim.tof import ToFSimulator
 from qr01.world import Scenario
 
@@ -52,12 +52,20 @@ class Simulator:
     scenario : Scenario
     gear : {"linkage", "kinematic"}, optional
         Gear fidelity (default ``cfg.sim.gear``).
+    floor_texture : FloorTexture, optional
+        An image on the floor, visual only (the tag map of ``--localization vision-render``).
     """
 
-    def __init__(self, cfg: VehicleConfig, scenario: Scenario, gear: GearMode | None = None):
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        scenario: Scenario,
+        gear: GearMode | None = None,
+        floor_texture: FloorTexture | None = None,
+    ):
         self.cfg, self.scenario = cfg, scenario
         self.gear: GearMode = gear or cfg.sim.gear
-        self.model = build(cfg, scenario, self.gear)
+        self.model = build(cfg, scenario, self.gear, floor_texture)
         self.data = mujoco.MjData(self.model)
         self.geometry = LinkageGeometry.from_gear(cfg.gear)
         self._servo_limit = math.radians(cfg.servo.range_deg)

@@ -1,0 +1,341 @@
+"""Sensors and the state estimator of the in-process loop: what the autopilot flies on.
+
+``qr01 simulate --localization MODE`` (and ``qr01 campaign``) chooses where the autopilot's
+position, velocity and attitude come from:
+
+- ``truth``: the simulator's state, as before the estimator existed (the judge's view);
+- ``gps``: :class:`~qr01.control.estimator.Estimator` on IMU, barometer, GPS and magnetic
+  heading;
+- ``vision-model``: IMU, barometer and AprilTag vision poses drawn from the fitted
+  :class:`~qr01.localization.error_model.VisionErrorModel` at the camera's true pose, with
+  the map's coverage and the planes' occlusion decided by casting rays (fast: campaigns);
+- ``vision-render``: IMU, barometer and vision poses from MuJoCo-rendered camera frames of
+  the floor textured with the tag map, through :func:`qr01.localization.pose.localize`.
+
+IMU, barometer, GPS and magnetometer are :mod:`qr01.sim.sensors`' models (PX4's Gazebo
+plugins), the same ones the PX4 bridge feeds to PX4, each with its own generator seeded from
+the scenario's seed, so the run stays deterministic and the simulator's own random draws
+(ToF noise, gusts) are the same in every mode. The landing node gets the estimate as its
+:class:`~qr01.ports.Odometry`; the physics judge keeps the truth.
+
+The tag map lies on the floor with its frame the world's shifted by its south-west corner
+(``p_world = p_map + (x0, y0, 0)``, :mod:`qr01.sim.vision`).
+
+Frames: world ENU, body FLU; the sensor models speak NED / FRD, converted in
+:mod:`qr01.hw.frames`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from qr01.config import VehicleConfig
+from qr01.control.estimator import Estimator
+from qr01.geometry import GRAVITY_MPS2, quat_conj, quat_mul, quat_rotate, quat_to_rotvec
+from qr01.hw.frames import flu_to_frd, frd_to_flu, ned_to_enu
+from qr01.ports import Odometry
+from qr01.sim.sensors import EARTH_RADIUS_M, BaroModel, GpsModel, ImuModel, MagModel
+from qr01.sim.vision import (
+    LocalizationError,
+    MapPlacement,
+    VisionFix,
+    VisionModelSource,
+    VisionRenderSource,
+    map_for_scenario,
+)
+from qr01.world import Scenario
+
+__all__ = [
+    "DEFAULT_LOCALIZATION",
+    "LOCALIZATION_MODES",
+    "LocalizationError",
+    "MapPlacement",
+    "Navigation",
+    "VisionFix",
+    "check_mode",
+    "check_scenario",
+    "geodetic_to_enu",
+    "map_for_scenario",
+]
+
+LOCALIZATION_MODES = ("truth", "gps", "vision-model", "vision-render")
+#: ``qr01 simulate`` and ``qr01 campaign`` default (docs/localization.md says why).
+DEFAULT_LOCALIZATION = "vision-model"
+#: Seeds of the navigation sensors' generators: [scenario seed, NAV_SEED_TAG] spawns them.
+NAV_SEED_TAG = 15
+#: Rendered frames go to the log at most this often (Hz); their detections with every record.
+IMAGE_LOG_HZ = 5.0
+#: EKF2_BARO_RATE (Hz): the barometer is fused at most this often.
+BARO_FUSION_HZ = 20.0
+#: EKF2's zero-velocity update while at rest runs every 200 ms.
+ZERO_VELOCITY_HZ = 5.0
+
+
+def check_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`LOCALIZATION_MODES`.
+
+    Raises
+    ------
+    LocalizationError
+    """
+    if mode not in LOCALIZATION_MODES:
+        raise LocalizationError(
+            f"--localization must be one of {', '.join(LOCALIZATION_MODES)}, got {mode!r}"
+        )
+    return mode
+
+
+def check_scenario(scenario: Scenario, mode: str) -> None:
+    """Raise :class:`LocalizationError` now if ``mode`` cannot fly ``scenario`` (an unknown
+    mode, or a tag map larger than the family allows), before a run starts."""
+    check_mode(mode)
+    if mode.startswith("vision"):
+        map_for_scenario(scenario)
+
+
+# ------------------------------------------------------------------------------ GPS
+
+
+def geodetic_to_enu(
+    lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
+) -> NDArray[np.float64]:
+    """Latitude, longitude (deg), altitude AMSL (m) -> local ENU offset (m), shape (3,).
+
+    PX4's azimuthal equidistant projection (``MapProjection::project`` in lib/geo), the
+    inverse of :func:`qr01.sim.sensors.enu_to_geodetic`.
+    """
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    sin_lat, cos_lat = math.sin(lat), math.cos(lat)
+    cos_d_lon = math.cos(lon - lon0)
+    arg = min(1.0, max(-1.0, math.sin(lat0) * sin_lat + math.cos(lat0) * cos_lat * cos_d_lon))
+    c = math.acos(arg)
+    k = c / math.sin(c) if abs(c) > 1e-12 else 1.0
+    north = k * (math.cos(lat0) * sin_lat - math.sin(lat0) * cos_lat * cos_d_lon) * EARTH_RADIUS_M
+    east = k * cos_lat * math.sin(lon - lon0) * EARTH_RADIUS_M
+    return np.array([east, north, alt_m - alt0_m])
+
+
+# ------------------------------------------------------------------------------ the loop part
+
+
+class _Every:
+    """Due every ``1 / hz`` seconds of the loop's clock, from its first call."""
+
+    def __init__(self, hz: float):
+        self.period = 1.0 / hz
+        self.next: float | None = None
+
+    def due(self, t: float) -> bool:
+        if self.next is None:
+            self.next = t
+        if t >= self.next - 1e-9:
+            self.next += self.period
+            if self.next <= t:  # never burst after a stall
+                self.next = t + self.period
+            return True
+        return False
+
+
+class Navigation:
+    """The sensors and the estimator of one run, stepped once per control tick.
+
+    Parameters
+    ----------
+    cfg : VehicleConfig
+        Uses ``estimator``, ``px4`` (sensor noise and rates, home), ``camera``,
+        ``autopilot.control_hz``.
+    scenario : Scenario
+    sim : Simulator
+        Read only: its state, its IMU sensors and (vision-render) its model for rendering.
+    mode : {"gps", "vision-model", "vision-render"}
+    tag_map : TagMap, optional
+        vision-render: the map the floor is textured with (in its own frame).
+    placement : MapPlacement, optional
+        Where the map lies (default :func:`map_for_scenario`).
+    """
+
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        scenario: Scenario,
+        sim: Any,
+        mode: str,
+        tag_map: Any | None = None,
+        placement: MapPlacement | None = None,
+    ):
+        check_mode(mode)
+        if mode == "truth":
+            raise LocalizationError("truth mode flies without a Navigation")
+        self.cfg, self.sim, self.mode, self.scenario = cfg, sim, mode, scenario
+        px4 = cfg.px4
+        self.dt = sim.control_steps * sim.timestep_s
+        rngs = np.random.default_rng([scenario.seed, NAV_SEED_TAG]).spawn(6)
+        on = px4.noise.enabled
+        self.imu = ImuModel(px4.noise, rngs[0], on)
+        self.baro = BaroModel(px4.noise, rngs[1], GRAVITY_MPS2, on)
+        self.gps = GpsModel(px4, rngs[2], on)
+        self.mag = MagModel(px4, rngs[3], on)
+        self.estimator = Estimator(cfg.estimator, 1.0 / self.dt)
+        self.placement = placement or (map_for_scenario(scenario) if mode != "gps" else None)
+        self.vision: VisionModelSource | VisionRenderSource | None = None
+        if mode == "vision-model":
+            self.vision = VisionModelSource(cfg, scenario, self.placement, rngs[4])
+        elif mode == "vision-render":
+            if tag_map is None:
+                raise LocalizationError("vision-render needs the tag map the floor shows")
+            self.vision = VisionRenderSource(cfg, sim, tag_map, self.placement, rngs[4])
+        self._rates = {
+            # EKF2_BARO_RATE: barometer fused at most at 20 Hz
+            "baro": _Every(min(px4.baro_hz, BARO_FUSION_HZ)),
+            "gps": _Every(px4.gps_hz),
+            "camera": _Every(cfg.camera.rate_hz),
+            "rest": _Every(ZERO_VELOCITY_HZ),
+        }
+        self._base = sim.data.body("base")
+        self._prev: tuple[tuple[float, ...], tuple[float, ...]] = ((1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
+        self.last_fix: VisionFix | None = None
+        self.fixes = 0
+        self.fixes_valid = 0
+        self._new_fix: VisionFix | None = None
+        self._next_image_s = -math.inf
+
+    def _initialize(self, t: float, pos: list[float]) -> None:
+        """Start at the scenario's start pose: level, at the start yaw, where the vehicle
+        stands (the mission's home), at rest."""
+        yaw = math.radians(self.scenario.start_yaw_deg)
+        self.estimator.initialize(t, pos, (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)))
+
+    def _imu(
+        self, vel: list[float], quat: list[float]
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The IMU sample of the tick just simulated, as PX4 consumes it: delta angle and delta
+        velocity over the tick (here divided by its length), from the simulated trajectory,
+        plus the IMU model's noise and bias. (MuJoCo's own accelerometer reads the explicit
+        acceleration at one physics step, which ``implicitfast`` does not integrate exactly
+        when the stiff leg actuators move: up to 2 m/s^2 off while the legs swing.)
+
+        Body FLU: specific force (m/s^2) in the attitude at the tick's start, rates (rad/s).
+        """
+        q0, v0 = self._prev
+        dt = self.dt
+        q1 = (quat[0], quat[1], quat[2], quat[3])
+        rate = quat_to_rotvec(quat_mul(quat_conj(q0), q1))
+        a_world = (
+            (vel[0] - v0[0]) / dt,
+            (vel[1] - v0[1]) / dt,
+            (vel[2] - v0[2]) / dt + GRAVITY_MPS2,
+        )
+        f = quat_rotate(quat_conj(q0), a_world)
+        self._prev = (q1, (vel[0], vel[1], vel[2]))
+        acc, gyr = self.imu.measure(flu_to_frd(f), flu_to_frd([c / dt for c in rate]), dt)
+        a, g = frd_to_flu(acc).tolist(), frd_to_flu(gyr).tolist()
+        return (a[0], a[1], a[2]), (g[0], g[1], g[2])
+
+    def step(self, t: float, landed: bool) -> None:
+        """One control tick at time ``t``: an IMU sample into the filter, then whatever
+        barometer, GPS, magnetometer or camera sample is due. ``landed``: the autopilot's land
+        detector (EKF2 fuses zero velocity at rest)."""
+        pos, vel, quat, _ = self.sim.state_lists()
+        est = self.estimator
+        if not est.initialized:
+            self._initialize(t, pos)
+            self._prev = ((quat[0], quat[1], quat[2], quat[3]), (vel[0], vel[1], vel[2]))
+        else:
+            acc, gyr = self._imu(vel, quat)
+            est.predict(self.dt, acc, gyr)
+        px4, ec = self.cfg.px4, self.cfg.estimator
+        if self.mode == "gps":
+            self.gps.propagate(self.dt)
+        if self._rates["baro"].due(t):
+            b = self.baro.measure(px4.home_alt_m + pos[2], self._rates["baro"].period)
+            est.fuse_height("baro", b.pressure_alt_m - px4.home_alt_m, ec.baro_noise_m)
+        if self._rates["rest"].due(t) and landed:
+            est.fuse_zero_velocity()
+        if self.mode == "gps":
+            if self._rates["gps"].due(t):
+                fix = self.gps.measure(pos, vel)
+                p = geodetic_to_enu(
+                    fix.lat_deg,
+                    fix.lon_deg,
+                    fix.alt_m,
+                    px4.home_lat_deg,
+                    px4.home_lon_deg,
+                    px4.home_alt_m,
+                )
+                sd = ec.gps_pos_noise_m
+                est.fuse_position("gps", p, np.diag([sd * sd, sd * sd, (1.5 * sd) ** 2]), t)
+                est.fuse_velocity("gps", ned_to_enu(fix.vel_ned_mps), ec.gps_vel_noise_mps)
+                rot = self._base.xmat.reshape(3, 3)
+                mag = frd_to_flu(self.mag.measure(rot, 1.0 / px4.gps_hz))
+                est.fuse_mag_heading(mag, self.mag.field_enu)
+        elif self.vision is not None and self._rates["camera"].due(t):
+            fix = self.vision.measure(t, pos, quat)
+            self.fixes += 1
+            if fix.valid:
+                self.fixes_valid += 1
+                est.fuse_vision(fix.position_m, fix.quat_wxyz, fix.covariance, t)
+            self.last_fix = self._new_fix = fix
+
+    def state_lists(self) -> tuple[list[float], list[float], list[float], list[float]]:
+        """The estimate for :meth:`qr01.control.autopilot.Autopilot.update`."""
+        return self.estimator.state_lists()
+
+    def odometry(self, t: float) -> Odometry:
+        """The estimate for the landing node."""
+        return self.estimator.odometry(t)
+
+    def record(self, truth: Odometry) -> dict[str, Any]:
+        """Loop-only values for the logs at a mission tick: the true pose (``true_*``), the
+        estimate's position sds (``est_sd_*``), the vision fix since the last record
+        (``vision_valid``, ``vision_tags``) and, when rendering, its ``camera_image`` and
+        ``tag_detections`` (the image at most at :data:`IMAGE_LOG_HZ`)."""
+        p, v, q = truth.position_m, truth.velocity_mps, truth.quat_wxyz
+        sd = self.estimator.position_sd_m
+        out: dict[str, Any] = {
+            "true_x": float(p[0]),
+            "true_y": float(p[1]),
+            "true_z": float(p[2]),
+            "true_vx": float(v[0]),
+            "true_vy": float(v[1]),
+            "true_vz": float(v[2]),
+            "true_yaw": truth.yaw_rad,
+            "true_qw": float(q[0]),
+            "true_qx": float(q[1]),
+            "true_qy": float(q[2]),
+            "true_qz": float(q[3]),
+            "est_sd_x": float(sd[0]),
+            "est_sd_y": float(sd[1]),
+            "est_sd_z": float(sd[2]),
+        }
+        fix, self._new_fix = self._new_fix, None
+        if fix is not None:
+            out["vision_valid"] = float(fix.valid)
+            out["vision_tags"] = float(fix.n_tags)
+            if self.mode == "vision-render":
+                out["tag_detections"] = fix.detections
+                out["camera_time_s"] = fix.time_s
+                if fix.image is not None and fix.time_s >= self._next_image_s:
+                    self._next_image_s = fix.time_s + 1.0 / IMAGE_LOG_HZ
+                    out["camera_image"] = fix.image
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for the run's summary: vision frames and fixes, fused and rejected samples."""
+        s = self.estimator.stats
+        return {
+            "mode": self.mode,
+            "camera_frames": self.fixes,
+            "camera_poses": self.fixes_valid,
+            "fused": dict(s.fused),
+            "rejected": dict(s.rejected),
+            "resets": s.resets,
+        }
+
+    def close(self) -> None:
+        if isinstance(self.vision, VisionRenderSource):
+            self.vision.close()
