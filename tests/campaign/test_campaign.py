@@ -65,6 +65,8 @@ def _cli_args(out: Path, trials: int = N_TRIALS, *extra: str) -> list[str]:
         str(WIND),
         "--gear",
         "kinematic",
+        "--localization",
+        "truth",  # as _params: these tests check the machinery
         "--out",
         str(out),
         *extra,

@@ -75,6 +75,7 @@ def scenario_columns(params: CampaignParams, index: int, sc: Scenario) -> dict[s
         "start_yaw_deg": sc.start_yaw_deg,
         "tof_noise": sc.tof_noise,
         "gear": params.gear,
+        "localization": params.localization,
     }
 
 
@@ -100,6 +101,18 @@ def outcome_columns(o: LandingOutcome) -> dict[str, Any]:
         "slide_m": _opt(o.slide_m),
         "descent_time_s": _opt(o.descent_time_s),
     }
+
+
+def max_horizontal_error_m(series: dict[str, Any]) -> float | None:
+    """Largest horizontal distance between the estimate the vehicle flew on and the truth
+    over a run (m); None when it flew on the truth."""
+    import numpy as np
+
+    dx = np.asarray(series.get("x", []), float) - np.asarray(series.get("true_x", []), float)
+    dy = np.asarray(series.get("y", []), float) - np.asarray(series.get("true_y", []), float)
+    e = np.hypot(dx, dy)
+    e = e[np.isfinite(e)]
+    return float(e.max()) if e.size else None
 
 
 def _error_columns(err: BaseException) -> dict[str, Any]:
@@ -130,7 +143,7 @@ def run_trial(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[st
     sc = campaign_scenario(params, index)
     row = scenario_columns(params, index, sc)
     try:
-        result = run_mission(cfg, sc, params.gear)
+        result = run_mission(cfg, sc, params.gear, localization=params.localization)
     except Exception as err:
         traceback.print_exc()
         row |= _error_columns(err)
@@ -139,6 +152,7 @@ def run_trial(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[st
         if result.interrupted:
             raise TrialInterruptedError(f"trial {index} interrupted")
         row |= outcome_columns(result.landings[0])
+        row["est_error_max_m"] = max_horizontal_error_m(result.series)
         sim_time = result.sim_time_s
     row |= {
         "sim_time_s": sim_time,

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from qr01.config import VehicleConfig
+from qr01.sim.navigation import LOCALIZATION_MODES
 from qr01.world import Scenario, ScenarioError, random_scenario
 
 MAX_SLOPE_DEG = 80.0  # what Plane accepts
@@ -117,6 +118,9 @@ class CampaignParams:
         Gear fidelity (resolved: never None).
     config_sha256 : str
         :func:`config_digest` of the vehicle configuration.
+    localization : {"truth", "gps", "vision-model", "vision-render"}
+        What the autopilot flies on (:mod:`qr01.sim.navigation`). A ``campaign.json`` written
+        before the estimator existed has no such key: those campaigns flew on the truth.
     """
 
     trials: int
@@ -126,6 +130,7 @@ class CampaignParams:
     noise: bool
     gear: str
     config_sha256: str
+    localization: str = "truth"
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -136,6 +141,11 @@ class CampaignParams:
         check_wind(self.wind_mps)
         if self.gear not in ("linkage", "kinematic"):
             raise CampaignError(f"--gear must be linkage or kinematic, got {self.gear!r}")
+        if self.localization not in LOCALIZATION_MODES:
+            raise CampaignError(
+                f"--localization must be one of {', '.join(LOCALIZATION_MODES)}, "
+                f"got {self.localization!r}"
+            )
 
     def to_json(self) -> dict[str, Any]:
         """Plain JSON object (``campaign.json``)."""
@@ -210,6 +220,8 @@ def reproduce_command(params: CampaignParams, index: int, config: Path | None = 
         _num(params.wind_mps),
         "--gear",
         params.gear,
+        "--localization",
+        params.localization,
     ]
     if not params.noise:
         argv.append("--no-tof-noise")

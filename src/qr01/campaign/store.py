@@ -50,6 +50,7 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
     ("start_yaw_deg", _f, "initial heading, deg"),
     ("tof_noise", _b, "ToF noise model on"),
     ("gear", _s, "gear fidelity"),
+    ("localization", _s, "what the autopilot flew on: truth, gps, vision-model, vision-render"),
     ("success", _b, "landed if attempted, correctly refused if refused"),
     ("attempted", _b, "landing attempted (not refused)"),
     ("landed", _b, "judged landed from the physics"),
@@ -66,6 +67,7 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
     ("touchdown_speed_mps", _f, "speed at first pad contact, m/s"),
     ("slide_m", _f, "pad slide during the rest, m"),
     ("descent_time_s", _f, "descent start to touchdown, s"),
+    ("est_error_max_m", _f, "largest horizontal estimate-minus-truth distance, m"),
     ("sim_time_s", _f, "simulated time of the run, s"),
     ("wall_s", _f, "wall time of the trial in its worker, s"),
     ("worker", _s, "host:pid that ran it"),
@@ -144,6 +146,7 @@ class CampaignStore:
             "wind_mps": "--wind-mps",
             "noise": "--noise",
             "gear": "--gear",
+            "localization": "--localization",
             "config_sha256": "--config",
         }
         new, old = self.params.to_json(), stored.to_json()

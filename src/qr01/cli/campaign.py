@@ -1,8 +1,8 @@
 """``qr01 campaign``: many randomized landings, their success rate and failure reasons.
 
     qr01 campaign --trials N [--slope-deg A:B] [--wind-mps W] [--noise on|off]
-                  [--gear linkage|kinematic] [--seed S] [--workers K | --ray ADDRESS]
-                  --out DIR [--json]
+                  [--gear linkage|kinematic] [--localization MODE] [--seed S]
+                  [--workers K | --ray ADDRESS] --out DIR [--json]
 
 Run the same command again to resume an interrupted campaign.
 """
@@ -33,6 +33,7 @@ from qr01.cli.common import (
     console,
     dump_json,
 )
+from qr01.cli.simulate import add_localization_flag
 from qr01.config import VehicleConfig
 
 if TYPE_CHECKING:
@@ -62,6 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="ToF noise, dropouts and status model (default on)",
     )
     add_gear_flag(parser)
+    add_localization_flag(parser)
     parser.add_argument(
         "--seed",
         type=int,
@@ -110,6 +112,7 @@ def params_from_args(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignPa
         noise=args.noise == "on",
         gear=args.gear or cfg.sim.gear,
         config_sha256=config_digest(cfg),
+        localization=args.localization,
     )
 
 

@@ -18,6 +18,23 @@ from qr01.cli.common import (
 from qr01.config import VehicleConfig
 from qr01.world import Scenario, ScenarioError, Wind
 
+#: ``--localization`` choices and default; the same as qr01.sim.navigation's (a test checks),
+#: written out so that ``qr01 simulate --help`` does not import the simulator.
+LOCALIZATION_MODES = ("truth", "gps", "vision-model", "vision-render")
+DEFAULT_LOCALIZATION = "vision-model"
+
+
+def add_localization_flag(parser: argparse.ArgumentParser) -> None:
+    """``--localization``: what the autopilot flies on (docs/localization.md)."""
+    parser.add_argument(
+        "--localization",
+        choices=LOCALIZATION_MODES,
+        default=DEFAULT_LOCALIZATION,
+        help="what the autopilot flies on: the simulator's truth, or an EKF on IMU, baro and "
+        "GPS / AprilTag vision from the fitted error model (fast) / rendered camera frames "
+        f"(slow) (default {DEFAULT_LOCALIZATION})",
+    )
+
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags that describe a scenario, shared by ``qr01 simulate`` and ``qr01 view``."""
@@ -58,6 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="render an MP4 (or GIF) and phase snapshots into the run folder",
     )
+    add_localization_flag(parser)
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -107,11 +125,15 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     right, 1 otherwise, 2 on bad input, 130 if interrupted (outputs still written)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from qr01.sim.navigation import LocalizationError, check_scenario
+    from qr01.sim.render import RenderError
     from qr01.sim.run import run_mission
 
+    localization = getattr(args, "localization", DEFAULT_LOCALIZATION)
     try:
         scenario = scenario_from_args(args)
-    except ScenarioError as err:
+        check_scenario(scenario, localization)
+    except (ScenarioError, LocalizationError) as err:
         return error(str(err))
     out = args.out or Path("runs") / datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
     budget = 60.0 + 90.0 * len(scenario.planes)
@@ -131,12 +153,16 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             bar.update(task, completed=t, phase=phase, plane=plane)
 
         out.mkdir(parents=True, exist_ok=True)
-        result = run_mission(
-            cfg,
-            scenario,
-            args.gear,
-            max_time_s=budget,
-            progress=progress,
-            observers=observers_for(args, cfg, out),
-        )
+        try:
+            result = run_mission(
+                cfg,
+                scenario,
+                args.gear,
+                max_time_s=budget,
+                progress=progress,
+                observers=observers_for(args, cfg, out),
+                localization=localization,
+            )
+        except (LocalizationError, RenderError) as err:  # vision-render's map or GL context
+            return error(str(err))
     return finish_run(args, result, out)

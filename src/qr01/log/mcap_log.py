@@ -23,8 +23,13 @@ Per ToF frame (``cfg.tof.rate_hz``):
 
 At the time-series rate (25 Hz):
 
-- ``/odometry`` nav_msgs/Odometry: pose in ``world``, twist in ``base_link``.
-- ``/tf`` tf2_msgs/TFMessage: world -> base_link.
+- ``/odometry`` nav_msgs/Odometry: pose in ``world``, twist in ``base_link``: the truth when
+  the loop knows it (``extra``'s ``true_*``: a simulation flying on an estimate), else the
+  vehicle's odometry.
+- ``/odometry/estimate`` nav_msgs/Odometry: what the landing node flew on (the estimator's
+  output; the truth itself with ``--localization truth``), with the position covariance
+  when ``extra`` has ``est_sd_x/y/z``.
+- ``/tf`` tf2_msgs/TFMessage: world -> base_link, from ``/odometry``.
 - ``/servo_state`` sensor_msgs/JointState: servo, leg_left, leg_right (actual position and
   velocity, rad, rad/s) and ``servo_target`` (the commanded angle, so that one message holds
   target and actual as the thesis's Fig. 44).
@@ -33,6 +38,17 @@ At the time-series rate (25 Hz):
 
 Once at the start (transient-local QoS): ``/tf_static`` (base_link -> tof),
 ``/world/planes`` and ``/vehicle/body`` (visualization_msgs/MarkerArray).
+
+Only in runs that render the camera (``--localization vision-render``), at most one per record
+(:data:`OPTIONAL_TOPICS`, registered at their first message):
+
+- ``/camera/image_raw/compressed`` sensor_msgs/CompressedImage: the grey frame as JPEG
+  (image_transport's name for the compressed ``/camera/image_raw``), frame ``camera``, at most
+  5 Hz (a frame is about 60 kB);
+- ``/tag_detections`` apriltag_msgs/AprilTagDetectionArray (the ROS 2 ``apriltag_ros``
+  message): id, corners and centre (AprilTag's pixel convention, centres at +0.5), decision
+  margin and the homography of each detected tag. Playing it with ``ros2 bag play`` needs the
+  ``apriltag_msgs`` package.
 
 Frames: ``world`` is ENU, ``base_link`` FLU, ``tof`` the sensor frame of
 :mod:`qr01.perception.zones` (looks along -z).
@@ -53,7 +69,7 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.gear.linkage import LinkageGeometry, leg_segments_body
-from qr01.geometry import quat_from_matrix, quat_from_two_vectors
+from qr01.geometry import quat_from_matrix, quat_from_two_vectors, quat_to_matrix
 from qr01.perception.zones import ZoneGeometry
 from qr01.ports import LegOutput, ToFFrame
 from qr01.world import PLANE_THICKNESS_M
@@ -119,6 +135,14 @@ MSG_FIELDS: dict[str, str] = {
         "bool mesh_use_embedded_materials"
     ),
     "visualization_msgs/MarkerArray": "visualization_msgs/Marker[] markers",
+    "apriltag_msgs/Point": "float64 x\nfloat64 y",
+    "apriltag_msgs/AprilTagDetection": (
+        "string family\nint32 id\nint32 hamming\nfloat32 goodness\nfloat32 decision_margin\n"
+        "apriltag_msgs/Point centre\napriltag_msgs/Point[4] corners\nfloat64[9] homography"
+    ),
+    "apriltag_msgs/AprilTagDetectionArray": (
+        "std_msgs/Header header\napriltag_msgs/AprilTagDetection[] detections"
+    ),
 }
 
 _TYPE_RE = re.compile(r"^([A-Za-z_]\w*/\w+)(\[\d*\])?\s")
@@ -192,13 +216,23 @@ TOPICS: dict[str, tuple[str, bool]] = {
     "/pad_distance": ("std_msgs/msg/Float64", False),
     "/plane_marker": ("visualization_msgs/msg/Marker", False),
     "/odometry": ("nav_msgs/msg/Odometry", False),
+    "/odometry/estimate": ("nav_msgs/msg/Odometry", False),
     "/tf": ("tf2_msgs/msg/TFMessage", False),
     "/servo_state": ("sensor_msgs/msg/JointState", False),
     "/mission/phase": ("std_msgs/msg/String", False),
     "/vehicle/legs": ("visualization_msgs/msg/Marker", False),
 }
 
-WORLD, BASE, TOF = "world", "base_link", "tof"
+#: topic -> (type, latched) of topics only some runs have, registered at their first message
+OPTIONAL_TOPICS: dict[str, tuple[str, bool]] = {
+    "/camera/image_raw/compressed": ("sensor_msgs/msg/CompressedImage", False),
+    "/tag_detections": ("apriltag_msgs/msg/AprilTagDetectionArray", False),
+}
+JPEG_QUALITY = 85
+#: ``extra`` keys of the true pose: position, quaternion (w, x, y, z), velocity
+_TRUE_KEYS = (("x", "y", "z"), ("qw", "qx", "qy", "qz"), ("vx", "vy", "vz"))
+
+WORLD, BASE, TOF, CAMERA = "world", "base_link", "tof", "camera"
 JOINTS = ("servo", "leg_left", "leg_right")
 #: /laser point layout: x, y, z, range (float32), status, used (uint8), 2 bytes padding
 CLOUD_DTYPE = np.dtype(
@@ -264,6 +298,29 @@ def _marker(t: float, frame: str, ns: str, mid: int, mtype: int, **kw: Any) -> d
     m = {"header": _header(t, frame), "ns": ns, "id": mid, "type": mtype, "action": 0}
     m.update(kw)
     return m
+
+
+def tag_detection_dict(d: Any) -> dict[str, Any]:
+    """apriltag_msgs/AprilTagDetection of a :class:`qr01.localization.pose.Detection` (corners
+    in OpenCV pixels, detector order): corners and centre back in AprilTag's pixel convention
+    (+0.5), and the homography that maps the tag's square (-1..1, corner order (-1, 1),
+    (1, 1), (1, -1), (-1, -1) as AprilTag's) to them."""
+    import cv2
+
+    px = np.asarray(d.corners_px, dtype=float) + 0.5
+    src = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]], dtype=np.float32)
+    H = cv2.getPerspectiveTransform(src, px.astype(np.float32))
+    c = H @ [0.0, 0.0, 1.0]
+    return {
+        "family": "tag41h12",  # tagStandard41h12 as apriltag_ros names it
+        "id": int(d.tag_id),
+        "hamming": int(d.hamming),
+        "goodness": 0.0,
+        "decision_margin": float(d.decision_margin),
+        "centre": {"x": float(c[0] / c[2]), "y": float(c[1] / c[2])},
+        "corners": [{"x": float(x), "y": float(y)} for x, y in px],
+        "homography": [float(v) for v in H.ravel()],
+    }
 
 
 # ------------------------------------------------------------------ CDR encoding
@@ -472,8 +529,33 @@ def _enc_float32_multi_array(m: dict[str, Any]) -> bytes:
     return bytes(c.b)
 
 
+def _enc_compressed_image(m: dict[str, Any]) -> bytes:
+    c = Cdr()
+    c.header(m["header"])
+    c.string(m["format"])
+    c.blob(bytes(m["data"]))
+    return bytes(c.b)
+
+
+def _enc_tag_detections(m: dict[str, Any]) -> bytes:
+    c = Cdr()
+    c.header(m["header"])
+    c.u32(len(m["detections"]))
+    for d in m["detections"]:
+        c.string(d["family"])
+        c.i32(d["id"])
+        c.i32(d["hamming"])
+        c.f32(d["goodness"], d["decision_margin"])
+        c.f64(d["centre"]["x"], d["centre"]["y"])
+        c.f64(*(v for p in d["corners"] for v in (p["x"], p["y"])))
+        c.f64(*d["homography"])
+    return bytes(c.b)
+
+
 #: ROS 2 type -> encoder of a message dict
 ENCODERS = {
+    "sensor_msgs/msg/CompressedImage": _enc_compressed_image,
+    "apriltag_msgs/msg/AprilTagDetectionArray": _enc_tag_detections,
     "std_msgs/msg/Float64": _enc_float64,
     "std_msgs/msg/String": _enc_string,
     "std_msgs/msg/Float32MultiArray": _enc_float32_multi_array,
@@ -518,16 +600,10 @@ class McapRecorder:
         self._file = self.path.open("wb")
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="qr01")
-        schemas: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
         self._chan: dict[str, int] = {}
-        for topic, (rtype, latched) in TOPICS.items():
-            if rtype not in schemas:
-                text = msgdef(rtype)
-                schemas[rtype] = self._writer.register_schema(rtype, "ros2msg", text.encode())
-            self._chan[topic] = self._writer.register_channel(
-                topic, "cdr", schemas[rtype], {"offered_qos_profiles": qos_yaml(latched)}
-            )
-            self.counts[topic] = 0
+        for topic in TOPICS:
+            self._register(topic)
         self._writer.add_metadata(
             "qr01",
             {
@@ -543,6 +619,16 @@ class McapRecorder:
         t = info.time_s
         self._t0 = t
         self._static(t, info)
+
+    def _register(self, topic: str) -> None:
+        rtype, latched = TOPICS.get(topic) or OPTIONAL_TOPICS[topic]
+        if rtype not in self._schemas:
+            text = msgdef(rtype)
+            self._schemas[rtype] = self._writer.register_schema(rtype, "ros2msg", text.encode())
+        self._chan[topic] = self._writer.register_channel(
+            topic, "cdr", self._schemas[rtype], {"offered_qos_profiles": qos_yaml(latched)}
+        )
+        self.counts[topic] = 0
 
     def _bind(self) -> None:
         z = ZoneGeometry.from_config(self.cfg.tof)
@@ -671,30 +757,24 @@ class McapRecorder:
         and the clipped ``servo_target``; without them (a real vehicle) the commanded servo
         angle stands in and the leg angles are NaN.
         """
-        p, q = odom.position_m, odom.quat_wxyz
-        rot = odom.rotation
-        pose = {"position": _vec(p), "orientation": _quat_wxyz(q)}
-        self._write(
-            "/odometry",
-            t,
-            {
-                "header": _header(t, WORLD),
-                "child_frame_id": BASE,
-                "pose": {"pose": pose},
-                "twist": {
-                    "twist": {
-                        "linear": _vec(rot.T @ odom.velocity_mps),
-                        "angular": _vec(odom.angular_velocity_radps),
-                    }
-                },
-            },
-        )
+        w = odom.angular_velocity_radps
+        est = self._odometry_msg(t, odom.position_m, odom.quat_wxyz, odom.velocity_mps, w, extra)
+        if "true_x" in extra:
+            p, q, v = ([float(extra[f"true_{k}"]) for k in keys] for keys in _TRUE_KEYS)
+            truth = self._odometry_msg(t, p, q, v, w, None)
+        else:
+            truth = est
+        self._write("/odometry", t, truth)
+        self._write("/odometry/estimate", t, est)
+        pose = truth["pose"]["pose"]
         tf = {
             "header": _header(t, WORLD),
             "child_frame_id": BASE,
             "transform": {"translation": pose["position"], "rotation": pose["orientation"]},
         }
         self._write("/tf", t, {"transforms": [tf]})
+        if "tag_detections" in extra:
+            self._camera(float(extra.get("camera_time_s", t)), extra)
         command = leg.servo_target_rad if leg is not None else 0.0
         target = float(extra.get("servo_target", command))
         servo = float(extra.get("servo_actual", target))
@@ -717,6 +797,50 @@ class McapRecorder:
         self._write("/mission/phase", t, {"data": str(node.mission.phase)})
         self._write("/vehicle/legs", t, self._legs(t, servo))
 
+    def _odometry_msg(
+        self, t: float, p: Any, q: Any, v: Any, w: Any, extra: Any | None
+    ) -> dict[str, Any]:
+        """nav_msgs/Odometry: pose in ``world``, twist in ``base_link``; the position
+        covariance from ``extra``'s ``est_sd_x/y/z`` when given."""
+        rot = quat_to_matrix(q)
+        cov = list(_ZERO36)
+        if extra is not None and "est_sd_x" in extra:
+            for k, key in enumerate(("est_sd_x", "est_sd_y", "est_sd_z")):
+                cov[7 * k] = float(extra[key]) ** 2
+        return {
+            "header": _header(t, WORLD),
+            "child_frame_id": BASE,
+            "pose": {
+                "pose": {"position": _vec(p), "orientation": _quat_wxyz(q)},
+                "covariance": cov,
+            },
+            "twist": {
+                "twist": {
+                    "linear": _vec(rot.T @ np.asarray(v, dtype=float)),
+                    "angular": _vec(w),
+                }
+            },
+        }
+
+    def _camera(self, t: float, extra: Any) -> None:
+        """The rendered frame as JPEG and its tag detections."""
+        import cv2
+
+        img = extra.get("camera_image")
+        ok, jpg = False, None
+        if img is not None:
+            quality = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
+            ok, jpg = cv2.imencode(".jpg", np.asarray(img, np.uint8), quality)
+        if ok:
+            msg = {
+                "header": _header(t, CAMERA),
+                "format": "mono8; jpeg compressed mono8",
+                "data": jpg.tobytes(),
+            }
+            self._write("/camera/image_raw/compressed", t, msg)
+        dets = [tag_detection_dict(d) for d in extra.get("tag_detections", [])]
+        self._write("/tag_detections", t, {"header": _header(t, CAMERA), "detections": dets})
+
     def _legs(self, t: float, servo_rad: float) -> dict[str, Any]:
         """Both legs from the gear's forward kinematics at ``servo_rad``, body FLU: pivot to
         pad centre, then the pad as a segment across the gear plane (along body x)."""
@@ -738,7 +862,9 @@ class McapRecorder:
 
     # ---------------------------------------------------------------- output
     def _write(self, topic: str, t: float, msg: dict[str, Any]) -> None:
-        rtype = TOPICS[topic][0]
+        if topic not in self._chan:
+            self._register(topic)
+        rtype = (TOPICS.get(topic) or OPTIONAL_TOPICS[topic])[0]
         ns = nanoseconds(t)
         seq = self.counts[topic]
         self._writer.add_message(self._chan[topic], ns, ENCODERS[rtype](msg), ns, seq)
@@ -765,7 +891,8 @@ class McapRecorder:
         start, dur = nanoseconds(self._t0), nanoseconds(self._t1) - nanoseconds(self._t0)
         total = sum(self.counts.values())
         topics = []
-        for topic, (rtype, latched) in TOPICS.items():
+        for topic in self._chan:
+            rtype, latched = TOPICS.get(topic) or OPTIONAL_TOPICS[topic]
             topics.append(
                 "    - topic_metadata:\n"
                 f"        name: {topic}\n"

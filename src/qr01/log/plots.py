@@ -81,13 +81,48 @@ def plot_run(s: dict[str, np.ndarray], phases: list[str], out: Path) -> list[Pat
     ax.legend(fontsize=8)
     paths.append(_save(fig, out / "fig44_servo.png"))
 
+    # the true path when the vehicle flew on an estimate (the odometry columns are then that)
+    has_truth = "true_x" in s and np.isfinite(s["true_x"]).any()
+    x, y, z = (s[f"true_{k}"] if has_truth else s[k] for k in ("x", "y", "z"))
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    sc = ax[0].scatter(s["x"], s["y"], c=t, s=3, cmap="viridis")
+    sc = ax[0].scatter(x, y, c=t, s=3, cmap="viridis")
     ax[0].set(xlabel="x east [m]", ylabel="y north [m]", title="trajectory, top view")
     ax[0].set_aspect("equal", adjustable="datalim")
     fig.colorbar(sc, ax=ax[0], label="time [s]")
     _shade(ax[1], s, phases)
-    ax[1].plot(t, s["z"], lw=1)
+    ax[1].plot(t, z, lw=1)
     ax[1].set(xlabel="time [s]", ylabel="height [m]", title="altitude")
     paths.append(_save(fig, out / "trajectory.png"))
+    if has_truth:
+        paths.append(plot_localization_error(s, phases, out))
     return paths
+
+
+def plot_localization_error(s: dict[str, np.ndarray], phases: list[str], out: Path) -> Path:
+    """``localization_error.png``: estimate minus truth of x, y, z (m) with the estimator's
+    +-1 sigma, and the camera's fixes (rows with a pose) along the time axis."""
+    t = s["t"]
+    fig, axes = plt.subplots(4, 1, figsize=(9, 7.5), sharex=True)
+    for ax, k in zip(axes[:3], ("x", "y", "z"), strict=True):
+        _shade(ax, s, phases)
+        err = s[k] - s[f"true_{k}"]
+        sd = s.get(f"est_sd_{k}")
+        if sd is not None and np.isfinite(sd).any():
+            ax.fill_between(t, -sd, sd, color="0.85", lw=0, label="estimator 1-sigma")
+        ax.plot(t, err, lw=1, label=f"{k} error (estimate - truth)")
+        ax.set_ylabel(f"{k} [m]")
+        lim = np.nanmax(np.abs(err)) if np.isfinite(err).any() else 0.0
+        ax.set_ylim(-1.2 * lim - 1e-3, 1.2 * lim + 1e-3)
+        ax.legend(fontsize=7, loc="upper right")
+    ax = axes[3]
+    _shade(ax, s, phases)
+    vis = s.get("vision_valid")
+    if vis is not None and np.isfinite(vis).any():
+        ok = vis > 0.5
+        ax.plot(t[ok], s["vision_tags"][ok], ".", ms=2, label="camera pose (tags)")
+        miss = ~ok & np.isfinite(vis)
+        ax.plot(t[miss], np.zeros(miss.sum()), "|", color="#b91c1c", ms=6, label="no pose")
+        ax.legend(fontsize=7, loc="upper right")
+    ax.set(xlabel="time [s]", ylabel="tags")
+    axes[0].set_title("Localization error over the mission")
+    return _save(fig, out / "localization_error.png")

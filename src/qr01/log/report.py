@@ -26,6 +26,10 @@ FIGURES = (
     ("fig44_servo.png", "Fig. 44: servo target against actual"),
     ("trajectory.png", "Trajectory"),
 )
+#: figures only some runs have: flying on an estimate (``--localization`` other than truth)
+OPTIONAL_FIGURES = (
+    ("localization_error.png", "Localization: estimate minus truth, with the estimator's 1-sigma"),
+)
 SNAPSHOTS = (
     ("hover", "hovering over the plane"),
     ("legs_set", "legs set, descent starts"),
@@ -144,6 +148,12 @@ def facts_table(summary: dict[str, Any]) -> str:
         ("time split", ", ".join(f"{k} {v:.1f} s" for k, v in split.items())),
         ("interrupted", "yes" if summary.get("interrupted") else "no"),
     ]
+    loc = summary.get("localization")
+    if isinstance(loc, dict):
+        frames, poses = loc.get("camera_frames", 0), loc.get("camera_poses", 0)
+        rows.insert(2, ("localization", loc.get("mode", "")))
+        if frames:
+            rows.insert(3, ("camera poses", f"{poses} of {frames} frames"))
     body = "".join(f"<tr><td>{_e(k)}</td><td>{_e(v)}</td></tr>" for k, v in rows)
     return f'<table class="facts" id="facts"><tbody>{body}</tbody></table>'
 
@@ -227,7 +237,9 @@ def render_html(out: Path, summary: dict[str, Any]) -> str:
     """The whole page as a string."""
     ok = summary.get("success", False)
     n = len(summary.get("landings", []))
-    figs = "".join(_figure(out / f, c) for f, c in FIGURES if (out / f).exists())
+    figs = "".join(
+        _figure(out / f, c) for f, c in FIGURES + OPTIONAL_FIGURES if (out / f).exists()
+    )
     snaps, video, mcap = snapshots_html(out, n), video_html(out), mcap_html(out)
     badge = (
         '<span class="badge ok">success</span>' if ok else '<span class="badge bad">failed</span>'
