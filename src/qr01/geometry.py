@@ -23,6 +23,7 @@ __all__ = [
     "Vec",
     "body_axis_z",
     "cross",
+    "euler_zyx",
     "heading_of",
     "matrix_to_rotvec",
     "normalize",
@@ -141,6 +142,15 @@ def yaw_of(q: Quat | ArrayLike) -> float:
     """Heading of body x from world x toward world y (rad), of a (w, x, y, z) quaternion."""
     w, x, y, z = (float(c) for c in q)  # type: ignore[union-attr]
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def euler_zyx(q: Quat | ArrayLike) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) (rad) of a (w, x, y, z) quaternion: the z-y-x (yaw, pitch, roll)
+    Euler angles of ``R = Rz(yaw) Ry(pitch) Rx(roll)``, as MAVLink's attitude fields."""
+    w, x, y, z = normalize(tuple(float(c) for c in q))  # type: ignore[arg-type]
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    return roll, pitch, yaw_of((w, x, y, z))
 
 
 def tilt_of(q: Quat | ArrayLike) -> float:
