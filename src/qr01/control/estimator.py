@@ -29,7 +29,8 @@ Updates
 Position (vision, GPS), velocity (GPS), height (barometer), yaw (vision), magnetic heading and
 zero velocity (while the land detector says landed: EKF2's at-rest update). Each is
 innovation-gated as EKF2 does (``innovation^2 > gate^2 S`` on any axis rejects the sample)
-and applied with the Joseph form; the error is injected into the nominal state and the
+and applied in the symmetric form ``P - K S K^T`` (the Joseph form for the optimal gain);
+the error is injected into the nominal state and the
 covariance is rotated by the reset Jacobian. Position aiding rejected continuously for
 ``RESET_AFTER_S`` resets position and velocity to the measurement, as EKF2 does after a
 fusion timeout.
@@ -248,14 +249,16 @@ class Estimator:
         if not np.all(np.isfinite(ratio)) or np.any(ratio > 1.0):
             self.stats.count(source, False)
             return False
-        K = np.linalg.solve(S, PHt.T).T
+        K = PHt / S[0, 0] if S.shape[0] == 1 else np.linalg.solve(S, PHt.T).T
         dx = K @ innovation
-        IKH = _I15 - K @ H
-        P_ = IKH @ self.P @ IKH.T + K @ R @ K.T
+        # (I - KH) P (I - KH)^T + K R K^T, which for the optimal gain is P - K S K^T
+        P_ = self.P - K @ PHt.T
         self._inject(dx)
-        G = _I15.copy()
-        G[TH, TH] -= 0.5 * skew(dx[TH])  # reset Jacobian of the attitude error
-        P_ = G @ P_ @ G.T
+        dth = dx[TH]
+        if float(dth @ dth) > 1e-8:  # reset Jacobian of the attitude error (0.1 mrad and up)
+            G = _I15.copy()
+            G[TH, TH] -= 0.5 * skew(dth)
+            P_ = G @ P_ @ G.T
         self.P = 0.5 * (P_ + P_.T)
         self.stats.count(source, True)
         return True

@@ -113,31 +113,45 @@ class VisionErrorModel:
             "dropout_per_10deg": self.dropout_per_10deg,
         }
 
-    def _at(self, table: np.ndarray, h: float) -> np.ndarray:
+    def _weights(self, h: float) -> tuple[int, float]:
+        """Bin j and weight w with value = table[j] + w (table[j+1] - table[j]) at height h
+        (clamped to the bins): np.interp's linear interpolation, for all tables at once."""
         hs = self.heights_m
-        if table.ndim == 1:
-            return np.asarray(np.interp(h, hs, table))
-        return np.array([np.interp(h, hs, table[:, k]) for k in range(table.shape[1])])
+        if h <= hs[0]:
+            return 0, 0.0
+        if h >= hs[-1]:
+            return len(hs) - 2, 1.0
+        j = int(np.searchsorted(hs, h, side="right")) - 1
+        return j, float((h - hs[j]) / (hs[j + 1] - hs[j]))
+
+    def _at(self, table: np.ndarray, h: float, jw: tuple[int, float] | None = None) -> np.ndarray:
+        """``table`` (H,) or (H, k) linearly interpolated at height ``h``, every column at once
+        (np.interp per column cost ten times more in the simulation loop)."""
+        j, w = jw if jw is not None else self._weights(h)
+        return np.asarray(table[j] + w * (table[j + 1] - table[j]), dtype=float)
 
     def parameters(
         self, height_m: float, tilt_deg: float = 0.0, n_tags: int | None = None
     ) -> dict[str, Any]:
         """Dropout, biases, core and tail sds at one condition (height clamped to the fit)."""
-        h = float(np.clip(height_m, self.heights_m[0], self.heights_m[-1]))
+        h = min(max(float(height_m), float(self.heights_m[0])), float(self.heights_m[-1]))
+        jw = self._weights(h)
         t = abs(tilt_deg) / 10.0
         scale = np.ones(2) + self.tilt_gain * t
         if n_tags is not None and n_tags > 0:
-            scale = scale * math.sqrt(max(float(self._at(self.n_tags_median, h)), 1.0) / n_tags)
-        drop = float(np.clip(self._at(self.dropout, h) + self.dropout_per_10deg * t, 0.0, 1.0))
+            n_med = float(self._at(self.n_tags_median, h, jw))
+            scale = scale * math.sqrt(max(n_med, 1.0) / n_tags)
+        drop = float(self._at(self.dropout, h, jw)) + self.dropout_per_10deg * t
+        tail = float(self._at(self.tail_fraction, h, jw))
         return {
-            "dropout": drop,
-            "pos_bias_m": self._at(self.pos_bias_m, h),
-            "pos_sd_m": self._at(self.pos_sd_m, h) * scale[0],
-            "rot_bias_rad": self._at(self.rot_bias_rad, h),
-            "rot_sd_rad": self._at(self.rot_sd_rad, h) * scale[1],
-            "tail_fraction": float(np.clip(self._at(self.tail_fraction, h), 0.0, 1.0)),
-            "pos_tail_sd_m": self._at(self.pos_tail_sd_m, h) * scale[0],
-            "rot_tail_sd_rad": self._at(self.rot_tail_sd_rad, h) * scale[1],
+            "dropout": min(max(drop, 0.0), 1.0),
+            "pos_bias_m": self._at(self.pos_bias_m, h, jw),
+            "pos_sd_m": self._at(self.pos_sd_m, h, jw) * scale[0],
+            "rot_bias_rad": self._at(self.rot_bias_rad, h, jw),
+            "rot_sd_rad": self._at(self.rot_sd_rad, h, jw) * scale[1],
+            "tail_fraction": min(max(tail, 0.0), 1.0),
+            "pos_tail_sd_m": self._at(self.pos_tail_sd_m, h, jw) * scale[0],
+            "rot_tail_sd_rad": self._at(self.rot_tail_sd_rad, h, jw) * scale[1],
         }
 
     def sample(
@@ -147,6 +161,7 @@ class VisionErrorModel:
         height: float,
         tilt: float = 0.0,
         n_tags: int | None = None,
+        params: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """A noisy camera pose, or None for a frame without a pose.
 
@@ -161,12 +176,14 @@ class VisionErrorModel:
             Optical axis from straight down (deg).
         n_tags : int, optional
             Tags in view, if known; default the fitted median at this height.
+        params : dict, optional
+            ``parameters(height, tilt, n_tags)`` when the caller already has them.
 
         Returns
         -------
         (position (3,), R_map_cam (3, 3)) or None
         """
-        p = self.parameters(height, tilt, n_tags)
+        p = params if params is not None else self.parameters(height, tilt, n_tags)
         if rng.random() < p["dropout"]:
             return None
         pos, R = (np.asarray(a, dtype=float) for a in true_pose)

@@ -232,9 +232,10 @@ class Navigation:
         )
         f = quat_rotate(quat_conj(q0), a_world)
         self._prev = (q1, (vel[0], vel[1], vel[2]))
-        acc, gyr = self.imu.measure(flu_to_frd(f), flu_to_frd([c / dt for c in rate]), dt)
-        a, g = frd_to_flu(acc).tolist(), frd_to_flu(gyr).tolist()
-        return (a[0], a[1], a[2]), (g[0], g[1], g[2])
+        frd = flu_to_frd(np.array([f, [c / dt for c in rate]]).T)  # columns: accel, gyro
+        acc, gyr = self.imu.measure(frd[:, 0], frd[:, 1], dt)
+        (a0, g0), (a1, g1), (a2, g2) = frd_to_flu(np.column_stack([acc, gyr])).tolist()
+        return (a0, a1, a2), (g0, g1, g2)
 
     def step(self, t: float, landed: bool) -> None:
         """One control tick at time ``t``: an IMU sample into the filter, then whatever

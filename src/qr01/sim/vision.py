@@ -269,23 +269,33 @@ class VisionModelSource:
         )
         self._rays_cam = (rays / np.linalg.norm(rays, axis=1, keepdims=True)).T  # (3, N)
         self._planes = [
-            (np.asarray(p.centre_m, dtype=float), p.rotation, 0.5 * np.asarray(p.size_m))
+            (
+                np.asarray(p.centre_m, dtype=float),
+                p.rotation,
+                0.5 * np.asarray(p.size_m),
+                0.5 * math.hypot(*p.size_m),
+            )
             for p in scenario.planes
         ]
 
     def visible_share(self, centre: NDArray, R_world_cam: NDArray) -> float:
         """Share of the rays that see the map on the floor (0..1)."""
         d = R_world_cam @ self._rays_cam  # (3, N)
-        down = d[2] < -1e-6
-        t_floor = np.where(down, -centre[2] / np.where(down, d[2], -1.0), np.inf)
-        hit = centre[:, None] + d * t_floor
-        seen = down & self.placement.contains(hit[0], hit[1])
-        for c, R, half in self._planes:
+        dz = d[2]
+        down = dz < -1e-6
+        t_floor = np.where(down, -centre[2] / np.where(down, dz, -1.0), np.inf)
+        hx, hy = centre[0] + d[0] * t_floor, centre[1] + d[1] * t_floor
+        seen = down & self.placement.contains(hx, hy)
+        if not seen.any():
+            return 0.0
+        reach = float(np.max(np.hypot(hx[seen] - centre[0], hy[seen] - centre[1])))
+        for c, R, half, radius in self._planes:
+            if math.hypot(c[0] - centre[0], c[1] - centre[1]) > reach + radius:
+                continue  # the plane is nowhere near the rays' footprint
             n = R[:, 2]
             denom = n @ d
-            t = np.where(
-                np.abs(denom) > 1e-9, (n @ (c - centre)) / np.where(denom == 0, 1, denom), -1
-            )
+            safe = np.where(np.abs(denom) > 1e-9, denom, 1.0)
+            t = np.where(np.abs(denom) > 1e-9, (n @ (c - centre)) / safe, -1.0)
             front = (t > 0.0) & (t < t_floor)
             local = R.T @ (centre[:, None] + d * t - c[:, None])
             inside = (np.abs(local[0]) <= half[0]) & (np.abs(local[1]) <= half[1])
@@ -311,13 +321,13 @@ class VisionModelSource:
             return VisionFix(t, False, f"{expected:.1f} tags expected in view", n_tags=0)
         n_tags = max(1, round(expected))
         off = self.placement.offset_m
-        drawn = m.sample(self.rng, (centre - off, R_wc), h_fit, tilt, n_tags)
+        par = m.parameters(h_fit, tilt, n_tags)
+        drawn = m.sample(self.rng, (centre - off, R_wc), h_fit, tilt, n_tags, params=par)
         if drawn is None:
             return VisionFix(t, False, "no pose (the model's dropout)", n_tags=n_tags)
         c_map, R_map_cam = drawn
         R_b = R_map_cam @ cam.R_body_cam.T
         p_b = c_map + off - R_b @ cam.t_body_cam_m
-        par = m.parameters(h_fit, tilt, n_tags)
         f = par["tail_fraction"]
         var_p = (1 - f) * par["pos_sd_m"] ** 2 + f * par["pos_tail_sd_m"] ** 2
         var_r = (1 - f) * par["rot_sd_rad"] ** 2 + f * par["rot_tail_sd_rad"] ** 2
@@ -341,8 +351,10 @@ class VisionRenderSource:
     placement : MapPlacement
     rng : numpy.random.Generator
         Image noise.
-    noise_dn : float
-        Gaussian image noise sigma (DN), as the localization benchmark's frames.
+    blur_px, noise_dn : float
+        Gaussian blur sigma (px) and image noise sigma (DN) added to MuJoCo's sharp frame:
+        the middle of the blur the error model was fitted on (U(0.5, 1.5) px: optics, focus,
+        motion) and its noise (docs/localization.md).
     """
 
     def __init__(
@@ -352,6 +364,7 @@ class VisionRenderSource:
         tag_map: Any,
         placement: MapPlacement,
         rng: np.random.Generator,
+        blur_px: float = 1.0,
         noise_dn: float = 3.0,
     ):
         from qr01.localization.camera import PinholeCamera
@@ -370,16 +383,20 @@ class VisionRenderSource:
             _DETECTOR.append(TagDetector())
         self.detector = _DETECTOR[0]
         self.sim, self.tag_map, self.placement = sim, tag_map, placement
-        self.rng, self.noise_dn = rng, noise_dn
+        self.rng, self.blur_px, self.noise_dn = rng, blur_px, noise_dn
+
+    def frame(self) -> NDArray[np.uint8]:
+        """The camera's grey frame at the simulator's state, blurred and noisy."""
+        from qr01.localization.render import degrade
+
+        gray = self.renderer.render_gray(self.sim.data)
+        return degrade(gray, blur_px=self.blur_px, noise_dn=self.noise_dn, rng=self.rng)
 
     def measure(self, t: float, pos: list[float], quat: list[float]) -> VisionFix:
         """Render the frame at the simulator's state and localize it."""
         from qr01.localization.pose import localize
-        from qr01.localization.render import degrade
 
-        img = degrade(
-            self.renderer.render_gray(self.sim.data), noise_dn=self.noise_dn, rng=self.rng
-        )
+        img = self.frame()
         dets = self.detector.detect(img)
         res = localize(img, self.tag_map, self.camera, detections=dets)
         if not res.valid:
