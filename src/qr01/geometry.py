@@ -35,6 +35,7 @@ __all__ = [
     "rotation_z",
     "rotvec_to_matrix",
     "tilt_of",
+    "wrap_2pi",
     "wrap_pi",
     "yaw_of",
 ]
@@ -49,6 +50,12 @@ Quat = tuple[float, float, float, float]
 def wrap_pi(angle_rad: float) -> float:
     """Angle wrapped to [-pi, pi) (rad)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def wrap_2pi(angle_rad: float) -> float:
+    """Angle wrapped to [0, 2 pi) (rad); never 2 pi itself (``-1e-17 % (2 pi)`` is 2 pi)."""
+    r = angle_rad % (2.0 * math.pi)
+    return 0.0 if r >= 2.0 * math.pi else r
 
 
 def cross(u: Vec, v: Vec) -> Vec:

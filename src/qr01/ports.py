@@ -59,6 +59,7 @@ _NAN3.setflags(write=False)
 
 # ------------------------------------------------------------------------------ ToF frame
 
+
 @dataclass(frozen=True, eq=False)
 class ToFFrame:
     """One multizone ranging frame in driver order.
@@ -176,7 +177,7 @@ def _readonly(a: NDArray) -> NDArray:
 def _safe_time(t: Any) -> float:
     try:
         v = float(t)
-    except (TypeError, ValueError):
+    except Exception:  # whatever __float__ raises (huge ints overflow): no usable time
         return 0.0
     return v if math.isfinite(v) else 0.0
 
@@ -192,11 +193,24 @@ def _as_uint8(x: Any, n: int) -> NDArray[np.uint8] | None:
     return a.copy()
 
 
+def _is_real(v: Any) -> bool:
+    """A real number that is not a bool (a True in a range list is a mistake)."""
+    return not isinstance(v, bool | np.bool_ | complex) and isinstance(
+        v, int | float | np.integer | np.floating
+    )
+
+
 def _as_vector(x: Any, name: str, n: int) -> tuple[NDArray[np.float64], str | None]:
     """``x`` as a float vector of length n, or a reason why it is not one."""
     try:
-        a = np.array(x, dtype=float)
-    except (TypeError, ValueError, OverflowError) as err:
+        raw = np.asarray(x)
+        # bool, complex, dates and times convert to float silently; none is a range
+        if raw.dtype.kind in "bcmMSUV" or (
+            raw.dtype.kind == "O" and raw.ndim >= 1 and any(not _is_real(v) for v in raw.ravel())
+        ):
+            return np.empty(0), f"{name} is not numeric ({raw.dtype})"
+        a = np.array(raw, dtype=float)
+    except Exception as err:  # an element whose __float__ raises is data, not a crash
         return np.empty(0), f"{name} is not numeric ({type(err).__name__})"
     if a.ndim != 1:
         return np.empty(0), f"{name} has shape {a.shape}, expected ({n},)"
@@ -205,9 +219,8 @@ def _as_vector(x: Any, name: str, n: int) -> tuple[NDArray[np.float64], str | No
     return a, None
 
 
-
-
 # ------------------------------------------------------------------------- plane estimate
+
 
 @dataclass(frozen=True, eq=False)
 class PlaneEstimate:
@@ -326,7 +339,7 @@ class PlaneEstimate:
     @property
     def aspect_deg(self) -> float:
         """``aspect_rad`` in degrees, [0, 360)."""
-        return math.degrees(self.aspect_rad)
+        return math.degrees(self.aspect_rad) % 360.0
 
     @property
     def sigma_deg(self) -> float:
@@ -487,7 +500,7 @@ class LegOutput:
     @property
     def aspect_deg(self) -> float | None:
         """``aspect_rad`` in degrees, [0, 360), for reports."""
-        return None if self.aspect_rad is None else math.degrees(self.aspect_rad)
+        return None if self.aspect_rad is None else math.degrees(self.aspect_rad) % 360.0
 
 
 # ---------------------------------------------------------------------------- set-point
@@ -591,7 +604,6 @@ class RunInfo:
     sim: Any | None = None
 
 
-
 class RunObserver(Protocol):
     """Something that watches a run (MCAP, time series, video): every method is optional.
 
@@ -609,4 +621,3 @@ def notify(observers: Any, name: str, *args: Any) -> None:
         fn = getattr(ob, name, None)
         if fn is not None:
             fn(*args)
-

@@ -313,3 +313,64 @@ def test_heights_are_relative_to_where_the_vehicle_armed(cfg, scripted):
     cruise = [p for p in seen if abs(p[2] - (cfg.mission.cruise_altitude_m + offset[2])) < 1e-9]
     assert cruise, "no set-point at cruise height in the vehicle's frame"
     assert node.mission.s.frame_offset_m == pytest.approx(tuple(offset), abs=1e-3)
+
+
+# ------------------------------------------------------------------ link loss and bad input
+
+
+def test_link_loss_is_seen_within_a_second_from_the_telemetry(px4):
+    # PX4 streams its position at 30-50 Hz; heartbeats come at 1 Hz, too slow to wait for
+    peer, link, _ = px4
+    _settle(link)
+    assert not link.lost
+    peer.close()
+    start = time.monotonic()
+    while not link.lost and time.monotonic() - start < 3.0:
+        time.sleep(0.01)
+    assert time.monotonic() - start < 1.0
+    assert "telemetry" in link.lost_reason
+
+
+def test_a_dead_reader_thread_is_a_lost_link(px4):
+    peer, link, _ = px4
+    _settle(link)
+
+    def explode(*_a, **_k):
+        raise ValueError("a bug, not a socket error")
+
+    link.conn.recv_match = explode
+    time.sleep(0.3)
+    assert link.lost and "reader thread died: ValueError" in link.lost_reason
+
+
+def test_devices_survive_absurdly_nested_json(cfg):
+    import socket
+
+    from qr01.hw.devices import SimDevices
+    from qr01.sim.device_server import DeviceServer
+
+    class Servo:
+        def __init__(self):
+            self.got = []
+
+        def command(self, rad):
+            self.got.append(rad)
+
+    servo = Servo()
+    server = DeviceServer(servo, 0, n_planes=1)
+    client = SimDevices(port=server.port)
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        attacker.sendto(b"[" * 5000, ("127.0.0.1", server.port))
+        attacker.sendto(b'{"servo_rad": ' + b"[" * 5000, ("127.0.0.1", server.port))
+        client.command(0.25)
+        time.sleep(0.1)
+        server.poll()  # must not raise
+        assert servo.got == [0.25]
+        # and the client side of the channel
+        attacker.sendto(b"[" * 5000, client.sock.getsockname())
+        assert client.poll() is None
+    finally:
+        attacker.close()
+        client.close()
+        server.close()

@@ -12,14 +12,32 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 Vec3 = tuple[float, float, float]
+
+
+def _numbers_in(v: object) -> list[object]:
+    """The scalars of a field's raw value: the value, or the items of a list or tuple."""
+    return list(v) if isinstance(v, list | tuple) else [v]
 
 
 class _Section(BaseModel):
     # Unknown keys are errors: a typo in a TOML file must not silently fall back to a default.
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _finite_numbers(cls, v: object, info: ValidationInfo) -> object:
+        """No true/false where a number belongs (``leg_m = true`` is not a 1 m leg) and no
+        NaN or infinity anywhere: one NaN in a position hangs the simulation."""
+        ann = cls.model_fields[info.field_name].annotation if info.field_name else None
+        for x in _numbers_in(v):
+            if isinstance(x, bool) and ann is not bool:
+                raise ValueError(f"must be a number, not {str(x).lower()}")
+            if isinstance(x, float) and not math.isfinite(x):
+                raise ValueError(f"must be a finite number, got {x}")
+        return v
 
 
 class AddedPart(_Section):
@@ -32,6 +50,13 @@ class AddedPart(_Section):
     mass_kg: float = Field(gt=0.0, le=1.0)
     position_body_m: Vec3
     size_m: Vec3
+
+    @field_validator("size_m")
+    @classmethod
+    def _positive_size(cls, v: Vec3) -> Vec3:
+        if not all(0.0 < c <= 1.0 for c in v):
+            raise ValueError(f"every side must be in (0, 1] m, got {list(v)}")
+        return v
 
 
 class BodyConfig(_Section):
@@ -141,7 +166,7 @@ class ToFConfig(_Section):
     max_range_m: float = Field(4.0, gt=0.0, le=10.0)
     gate_m: float = Field(3.5, gt=0.0, le=10.0, description="Thesis's extra range gate (m).")
     rate_hz: float = Field(15.0, gt=0.0, le=60.0)
-    valid_status: tuple[int, ...] = (5, 9)
+    valid_status: tuple[int, ...] = Field((5, 9), min_length=1, description="ULD statuses kept.")
     noise_sigma_m: float = Field(0.0, ge=0.0, le=1.0, description="Range noise floor (m).")
     noise_sigma_per_m: float = Field(
         0.0, ge=0.0, le=1.0, description="Noise as a fraction of range; sigma = max(floor, f r)."
@@ -185,6 +210,11 @@ class PropulsionConfig(_Section):
             raise ValueError(f"a quad-X needs exactly 4 rotors, got {len(v)}")
         if sum(r.spin == "ccw" for r in v) != 2:
             raise ValueError("two rotors must spin ccw and two cw")
+        xy = [r.position_body_m[:2] for r in v]
+        for i in range(4):
+            for j in range(i):
+                if math.dist(xy[i], xy[j]) < 0.02:
+                    raise ValueError(f"rotors {j + 1} and {i + 1} are less than 2 cm apart")
         return v
 
     @model_validator(mode="after")
@@ -208,7 +238,7 @@ class AeroConfig(_Section):
 class SimConfig(_Section):
     """Physics settings of the MuJoCo model."""
 
-    timestep_s: float = Field(0.002, gt=0.0, le=0.01, description="Physics step (s).")
+    timestep_s: float = Field(0.002, ge=1e-4, le=0.01, description="Physics step (s).")
     gear: Literal["linkage", "kinematic"] = "linkage"
     leg_position_gain_nm_per_rad: float = Field(
         40.0, gt=0.0, le=1e4, description="Stiff leg loop of the kinematic gear (N m/rad)."
@@ -333,6 +363,11 @@ class MissionConfig(_Section):
         description="The touchdown descent is this much faster than the least that PX4's land "
         "detector accepts as a commanded descent (1.1 x LNDMC_Z_VEL_MAX).",
     )
+    on_link_loss: Literal["hold", "level"] = Field(
+        "level",
+        description="What the gear does when qr01 fly loses the autopilot: hold the last "
+        "servo command, or level the legs for whatever PX4's failsafe lands on.",
+    )
     arm_retry_s: float = Field(
         1.0, gt=0.0, le=60.0, description="Wait between refused arming or offboard requests (s)."
     )
@@ -392,9 +427,7 @@ class FlightConfig(_Section):
     tilt_max_deg: float = Field(45.0, gt=0.0, le=89.0, description="MPC_TILTMAX_AIR.")
     thrust_min_frac: float = Field(0.08, ge=0.0, lt=1.0, description="MPC_THR_MIN.")
     thrust_max_frac: float = Field(1.0, gt=0.0, le=1.0, description="MPC_THR_MAX.")
-    att_p_per_s: Vec3 = Field(
-        (6.5, 6.5, 2.8), description="MC_ROLL_P, MC_PITCH_P, MC_YAW_P."
-    )
+    att_p_per_s: Vec3 = Field((6.5, 6.5, 2.8), description="MC_ROLL_P, MC_PITCH_P, MC_YAW_P.")
     yaw_weight: float = Field(0.4, gt=0.0, le=1.0, description="MC_YAW_WEIGHT.")
     rate_max_dps: Vec3 = Field(
         (220.0, 220.0, 200.0), description="MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX."
@@ -456,8 +489,10 @@ class JudgeConfig(_Section):
         0.02, gt=0.0, le=1.0, description="Pads slide less than this during the rest (m)."
     )
     min_rest_frac: float = Field(
-        0.5, gt=0.0, le=1.0, description="A rest shorter than this part of mission.rest_s "
-        "does not count as a landing.",
+        0.5,
+        gt=0.0,
+        le=1.0,
+        description="A rest shorter than this part of mission.rest_s does not count as a landing.",
     )
     rate_hz: float = Field(50.0, ge=5.0, le=500.0, description="Judge rate of sim serve (Hz).")
 
@@ -465,7 +500,13 @@ class JudgeConfig(_Section):
 class DesignConfig(_Section):
     """Targets of the design study."""
 
-    target_slope_deg: float = Field(25.0, gt=0.0, lt=90.0)
+    target_slope_deg: float = Field(
+        25.0,
+        gt=0.0,
+        lt=45.0,
+        description="The envelope's cases are defined below 45 deg (eq 1-9); a target beyond "
+        "the linkage's reach is reported as unreachable.",
+    )
 
 
 class Px4SensorNoise(_Section):
@@ -516,6 +557,8 @@ class Px4Config(_Section):
     gps_epv_m: float = Field(1.0, gt=0.0, le=100.0)
     gps_satellites: int = Field(10, ge=0, le=60)
     noise: Px4SensorNoise = Px4SensorNoise()
+
+
 class CameraConfig(_Section):
     """Downward camera for AprilTag localization (thesis 2.3.3, 2.4.3; docs/localization.md).
 

@@ -39,7 +39,7 @@ from qr01.gear.linkage import (
     forward_scalar,
     inverse,
 )
-from qr01.geometry import wrap_pi
+from qr01.geometry import wrap_2pi, wrap_pi
 from qr01.perception.estimate import estimate_plane
 from qr01.perception.shadows import shadow_model
 from qr01.perception.zones import ZoneGeometry
@@ -183,7 +183,7 @@ class LegController:
         n_world = odom.rotation @ est.normal
         slope = math.acos(max(-1.0, min(1.0, float(n_world[2]))))
         downhill = math.atan2(float(n_world[1]), float(n_world[0]))
-        aspect = downhill % (2.0 * math.pi)
+        aspect = wrap_2pi(downhill)
         if est.distance_m > self.cfg.leg_control.useful_height_m:
             self._last_time = t
             return self._output(

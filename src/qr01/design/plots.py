@@ -87,7 +87,6 @@ def plot_inverse(
     t = np.linspace(lo, hi, 361)
     g = inverse(geom, t, servo_limit_rad)
     fits = thesis_polyfits(geom, servo_limit_rad)
-    g_design = float(inverse(geom, design_slope_rad, servo_limit_rad))
     fig, ax = plt.subplots(figsize=(5.5, 4))
     ax.plot(t * DEG, g * DEG, label="exact inverse")
     ax.plot(
@@ -96,13 +95,15 @@ def plot_inverse(
         "--",
         label=f"linear fit (max err {fits.servo_from_contact_max_err * DEG:.2f} deg)",
     )
-    ax.plot(
-        design_slope_rad * DEG,
-        g_design * DEG,
-        "o",
-        color="C3",
-        label=f"design slope {design_slope_rad * DEG:.0f} deg -> servo {g_design * DEG:.1f}",
-    )
+    if lo <= design_slope_rad <= hi:  # beyond the linkage's reach there is no servo angle
+        g_design = float(inverse(geom, design_slope_rad, servo_limit_rad))
+        ax.plot(
+            design_slope_rad * DEG,
+            g_design * DEG,
+            "o",
+            color="C3",
+            label=f"design slope {design_slope_rad * DEG:.0f} deg -> servo {g_design * DEG:.1f}",
+        )
     ax.set_xlabel("contact-line angle theta [deg]")
     ax.set_ylabel("servo angle gamma [deg]")
     ax.grid(alpha=0.3)

@@ -107,7 +107,11 @@ def write_markdown(summary: dict[str, Any], figures: list[Path], out: Path) -> P
         f"{lk['theta_linear_fit_max_error_deg']:.2f} deg; inverse gamma(theta): "
         f"{lk['servo_linear_fit_max_error_deg']:.2f} deg (QR01 uses the exact inverse)",
         f"- design slope {lk['design_slope_deg']:.0f} deg needs servo angle "
-        f"{lk['servo_deg_for_design_slope']} deg",
+        + (
+            "(beyond the linkage's reach)"
+            if lk["servo_deg_for_design_slope"] is None
+            else f"{lk['servo_deg_for_design_slope']:.2f} deg"
+        ),
         "",
         "| servo [deg] | alpha [deg] | beta [deg] | theta [deg] |",
         "|---:|---:|---:|---:|",

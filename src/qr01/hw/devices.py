@@ -191,7 +191,7 @@ class SimDevices:
                 break
             try:
                 msg = json.loads(data)
-            except ValueError:
+            except (ValueError, RecursionError):  # malformed or absurdly nested: ignored
                 continue
             if isinstance(msg, dict) and isinstance(msg.get("tof"), dict):
                 latest = msg["tof"]

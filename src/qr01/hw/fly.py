@@ -82,7 +82,7 @@ def fly(
         while not node.done:
             t = clock() - t0
             if link.lost:
-                aborted = "link lost: no autopilot heartbeat"
+                aborted = getattr(link, "lost_reason", "link lost")
                 break
             if t > max_time_s:
                 aborted = f"mission took longer than {max_time_s:.0f} s"
@@ -94,6 +94,8 @@ def fly(
             sleep(max(0.0, nxt - (clock() - t0)))
     except KeyboardInterrupt:
         interrupted = True
+    if aborted is not None or interrupted:
+        _safe_legs(cfg, servo)
     t_end = clock() - t0
     landings = judge.outcomes(cfg, planes, node.mission.s.attempts)
     result = RunResult(
@@ -110,6 +112,13 @@ def fly(
     )
     notify(observers, "on_finish", result)
     return result
+
+
+def _safe_legs(cfg: VehicleConfig, servo: ServoSink) -> None:
+    """The gear's reaction when the run ends early (``mission.on_link_loss``): hold the last
+    servo command, or level the legs (servo 0) for whatever PX4's failsafe lands on."""
+    if cfg.mission.on_link_loss == "level":
+        servo.command(0.0)
 
 
 def _tick(

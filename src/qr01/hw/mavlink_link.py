@@ -103,6 +103,7 @@ class _State:
     quat_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     rates_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)
     time_boot_s: float = 0.0
+    last_telemetry: float | None = None
 
 
 class MavlinkVehicle:
@@ -117,9 +118,19 @@ class MavlinkVehicle:
         Set-point stream rate (PX4 needs more than 2 Hz; we default to 20 Hz).
     heartbeat_timeout_s : float
         No autopilot heartbeat for this long means the link is lost.
+    telemetry_timeout_s : float
+        No LOCAL_POSITION_NED for this long, after the first, means the link is lost too: PX4
+        streams it at 30-50 Hz, so a dead link shows in well under a second (heartbeats come
+        at 1 Hz only).
     """
 
-    def __init__(self, url: str, stream_hz: float = 20.0, heartbeat_timeout_s: float = 3.0):
+    def __init__(
+        self,
+        url: str,
+        stream_hz: float = 20.0,
+        heartbeat_timeout_s: float = 3.0,
+        telemetry_timeout_s: float = 0.5,
+    ):
         if stream_hz < 10.0:
             raise ValueError(f"stream_hz must be >= 10 (PX4 offboard rule), got {stream_hz}")
         # pymavlink reads MAVLINK20 at import: speak MAVLink 2 like PX4
@@ -132,6 +143,8 @@ class MavlinkVehicle:
             url, source_system=COMPANION_SYSID, source_component=COMPANION_COMPID
         )
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
+        self.telemetry_timeout_s = telemetry_timeout_s
+        self.error: str | None = None  # a thread that died, and why
         self.state = _State()
         self._lock = threading.Lock()
         self._acks: dict[int, list[tuple[float, int]]] = {}  # command -> [(received, result)]
@@ -149,6 +162,12 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ threads
     def _reader(self) -> None:
+        try:
+            self._read_forever()
+        except Exception as err:  # the link is gone for the mission: say so, do not hang
+            self.error = f"reader thread died: {type(err).__name__}: {err}"
+
+    def _read_forever(self) -> None:
         m = self._mavutil.mavlink
         while not self._stop.is_set():
             try:
@@ -177,6 +196,7 @@ class MavlinkVehicle:
             s.system_status = msg.system_status
         elif kind == "LOCAL_POSITION_NED":
             s.position_ned = (msg.x, msg.y, msg.z)
+            s.last_telemetry = time.monotonic()
             s.velocity_ned = (msg.vx, msg.vy, msg.vz)
             s.time_boot_s = msg.time_boot_ms / 1000.0
         elif kind == "ATTITUDE_QUATERNION":
@@ -209,6 +229,12 @@ class MavlinkVehicle:
         return (ts in (0, COMPANION_SYSID)) and (tc in (0, COMPANION_COMPID))
 
     def _writer(self) -> None:
+        try:
+            self._write_forever()
+        except Exception as err:  # set-points stopped: the mission must not carry on
+            self.error = f"writer thread died: {type(err).__name__}: {err}"
+
+    def _write_forever(self) -> None:
         m = self._mavutil.mavlink
         next_hb = 0.0
         period = 1.0 / self.stream_hz
@@ -253,8 +279,23 @@ class MavlinkVehicle:
     # ------------------------------------------------------------------ state
     @property
     def lost(self) -> bool:
-        """True once the autopilot's heartbeats stopped for ``heartbeat_timeout_s``."""
-        return time.monotonic() - self.state.last_heartbeat > self.heartbeat_timeout_s
+        """True once the autopilot's heartbeats stopped for ``heartbeat_timeout_s``, its
+        position stream for ``telemetry_timeout_s``, or a link thread died."""
+        now, s = time.monotonic(), self.state
+        stale = s.last_telemetry is not None and now - s.last_telemetry > self.telemetry_timeout_s
+        return self.error is not None or stale or now - s.last_heartbeat > self.heartbeat_timeout_s
+
+    @property
+    def lost_reason(self) -> str:
+        """Why :attr:`lost` is True (for the run's summary)."""
+        s = self.state
+        if self.error is not None:
+            return f"link lost: {self.error}"
+        if s.last_telemetry is not None and (
+            time.monotonic() - s.last_telemetry > self.telemetry_timeout_s
+        ):
+            return f"link lost: no autopilot telemetry for {self.telemetry_timeout_s:.1f} s"
+        return "link lost: no autopilot heartbeat"
 
     @property
     def armed(self) -> bool:

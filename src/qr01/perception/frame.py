@@ -46,6 +46,13 @@ class FrameFormatError(ValueError):
 # ---------------------------------------------------------------- strict JSON (CLI)
 
 
+def _to_float(v: float) -> float:
+    try:
+        return float(v)
+    except OverflowError:  # an integer beyond the float range
+        return math.inf
+
+
 def _strict_numbers(values: Any, key: str, n: int, *, integers: bool) -> list[float]:
     if not isinstance(values, list):
         kind = type(values).__name__
@@ -60,6 +67,8 @@ def _strict_numbers(values: Any, key: str, n: int, *, integers: bool) -> list[fl
         # bool is an int in Python; a true/false in a range list is a mistake, not a number
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise FrameFormatError(f"'{key}'[{i}] must be a number, got {json.dumps(v)}")
+        if math.isinf(_to_float(v)):  # NaN is "no reading" (as null); infinity is no range
+            raise FrameFormatError(f"'{key}'[{i}] must be a finite number, got {str(v)[:40]}")
         if integers and not (float(v).is_integer() and 0 <= v <= 255):
             raise FrameFormatError(f"'{key}'[{i}] must be an integer status 0..255, got {v!r}")
         out.append(float(v))

@@ -41,6 +41,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from qr01.geometry import wrap_2pi
 from qr01.ports import PlaneEstimate
 
 __all__ = [
@@ -91,6 +92,7 @@ def plane_angles(
     down = cos_s[..., None] * normals - up  # steepest descent; |down| = sin(slope)
     slope = np.arctan2(np.linalg.norm(down, axis=-1), cos_s)
     aspect = np.mod(np.arctan2(down[..., 1], down[..., 0]), 2.0 * math.pi)
+    aspect = np.where(aspect >= 2.0 * math.pi, 0.0, aspect)  # [0, 2 pi): never 2 pi itself
     return slope, np.where(slope < _LEVEL_RAD, 0.0, aspect)
 
 
@@ -129,7 +131,7 @@ def _angles_with_cov(
     ss = w1 * s1 * s1 + w2 * s2 * s2
     sa = w1 * s1 * a1 + w2 * s2 * a2
     aa = w1 * a1 * a1 + w2 * a2 * a2
-    aspect = math.atan2(dy, dx) % (2.0 * math.pi)
+    aspect = wrap_2pi(math.atan2(dy, dx))
     return slope, aspect, np.array([[ss, sa], [sa, aa]])
 
 

@@ -52,7 +52,7 @@ class DeviceServer:
             self.client = addr
             try:
                 msg = json.loads(data)
-            except ValueError:
+            except (ValueError, RecursionError):  # malformed or absurdly nested: ignored
                 continue
             if not isinstance(msg, dict):
                 continue
