@@ -41,7 +41,7 @@ def test_coincident_rotors_are_refused(cfg):
 def test_negative_part_sizes_are_refused(cfg):
     parts = [p.model_dump() for p in cfg.body.added_parts]
     parts[0]["size_m"] = [0.02, -0.01, 0.02]
-    with pytest.raises(ConfigError, match="body.added_parts.0.size_m"):
+    with pytest.raises(ConfigError, match=r"body\.added_parts\.0\.size_m"):
         override(cfg, body={"added_parts": parts})
 
 

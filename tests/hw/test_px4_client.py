@@ -332,7 +332,7 @@ def test_link_loss_is_seen_within_a_second_from_the_telemetry(px4):
 
 
 def test_a_dead_reader_thread_is_a_lost_link(px4):
-    peer, link, _ = px4
+    _, link, _ = px4
     _settle(link)
 
     def explode(*_a, **_k):
