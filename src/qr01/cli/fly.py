@@ -4,7 +4,6 @@ simulator's. Imports neither MuJoCo nor matplotlib until it writes the figures a
 from __future__ import annotations
 
 import argparse
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +18,7 @@ from qr01.cli.common import (
 from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.mavlink_link import FLY_URL
+from qr01.log.run_folder import RunFolderError, default_run_folder, prepare_run_folder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -68,7 +68,10 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         tof, servo = _devices(args, cfg)
     except (ScenarioError, HardwareError) as err:
         return error(str(err))
-    out = args.out or Path("runs") / datetime.now(UTC).strftime("fly-%Y%m%d-%H%M%S")
+    try:
+        out = prepare_run_folder(args.out or default_run_folder("fly-"))
+    except RunFolderError as err:
+        return error(str(err))
     link = MavlinkVehicle(args.connect)
     try:
         link.wait_for_autopilot(args.connect_timeout_s)

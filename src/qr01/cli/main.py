@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -73,10 +74,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config)
     except ConfigError as err:
         return error(str(err))
+    # SIGTERM ends a run as Ctrl-C does: the loops stop cleanly and the run folder (summary,
+    # MCAP index) is still written (a command may install its own handler, as sim serve does)
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         return int(args.run(args, cfg))
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from datetime import UTC, datetime
 from pathlib import Path
 
 from qr01.cli.common import (
@@ -16,6 +15,7 @@ from qr01.cli.common import (
     planes_from_args,
 )
 from qr01.config import VehicleConfig
+from qr01.log.run_folder import RunFolderError, default_run_folder, prepare_run_folder
 from qr01.world import Scenario, ScenarioError, Wind
 
 
@@ -113,7 +113,10 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         scenario = scenario_from_args(args)
     except ScenarioError as err:
         return error(str(err))
-    out = args.out or Path("runs") / datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    try:
+        out = prepare_run_folder(args.out or default_run_folder(""))
+    except RunFolderError as err:
+        return error(str(err))
     budget = 60.0 + 90.0 * len(scenario.planes)
     with Progress(
         TextColumn("[bold]{task.description}"),

@@ -8,11 +8,64 @@ same builder.
 
 from __future__ import annotations
 
+import os
+import shutil
+from datetime import UTC, datetime
 from pathlib import Path
 
 from qr01.log.series import PHASES
 from qr01.log.store import write_json, write_series
 from qr01.log.summary import RunResult
+
+#: What a run writes into its folder (a rerun into the same folder replaces exactly these).
+RUN_OUTPUTS = (
+    "summary.json",
+    "timeseries.parquet",
+    "report.html",
+    "run.mcap",
+    "metadata.yaml",
+    "*.png",
+    "*.mp4",
+    "*.gif",
+    "*.part",
+)
+
+
+class RunFolderError(ValueError):
+    """The run folder cannot be used; the message says why."""
+
+
+def default_run_folder(prefix: str = "") -> Path:
+    """``runs/<prefix><UTC time to the microsecond>-<pid>``: parallel runs never collide."""
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S-%f")
+    return Path("runs") / f"{prefix}{stamp}-{os.getpid()}"
+
+
+def prepare_run_folder(out: Path) -> Path:
+    """Make ``out`` ready for a run: created if missing; if it holds an earlier run (it has a
+    summary.json), that run's files are removed, so no old figure stays beside a new summary.
+
+    Raises
+    ------
+    RunFolderError
+        If ``out`` is a file, lies under a file, or cannot be written.
+    """
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"--out {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise RunFolderError(f"--out {out} lies under a file") from None
+    except OSError as err:
+        raise RunFolderError(f"cannot create --out {out}: {err.strerror}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise RunFolderError(f"--out {out} is not writable")
+    if (out / "summary.json").exists():
+        for pattern in RUN_OUTPUTS:
+            for f in out.glob(pattern):
+                f.unlink(missing_ok=True)
+        shutil.rmtree(out / "snapshots", ignore_errors=True)
+    return out
 
 
 def write_run(result: RunResult, out: Path, plots: bool = True) -> list[Path]:
