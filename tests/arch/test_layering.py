@@ -86,6 +86,7 @@ def test_the_scan_sees_the_package():
 
 def test_geometry_and_ports_import_only_geometry():
     assert GRAPH["qr01.geometry"] == set()
+    assert GRAPH["qr01.files"] == set()
     assert GRAPH["qr01.ports"] <= {"qr01.geometry"}
 
 

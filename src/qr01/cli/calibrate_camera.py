@@ -24,7 +24,6 @@ if TYPE_CHECKING:
 __all__ = ["add_arguments", "run"]
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``calibrate-camera`` options to ``parser``."""
     parser.add_argument("images", nargs="+", type=Path, metavar="IMAGES", help="board views")

@@ -32,6 +32,7 @@ from qr01.cli.common import (
     add_gear_flag,
     console,
     dump_json,
+    seed,
 )
 from qr01.config import VehicleConfig
 
@@ -64,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_gear_flag(parser)
     parser.add_argument(
         "--seed",
-        type=int,
+        type=seed,
         default=0,
         metavar="S",
         help="campaign seed: trial i flies random_scenario(S, i)",

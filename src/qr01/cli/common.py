@@ -31,6 +31,63 @@ def error(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
+# ------------------------------------------------------------------ argument types
+# argparse turns their ArgumentTypeError into "qr01 CMD: error: argument --x: ..." and exit 2
+
+
+def seed(text: str) -> int:
+    """A seed: a whole number >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def port(text: str) -> int:
+    """A UDP/TCP port number, 1..65535."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a port number, got {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"must be in [1, 65535], got {v}")
+    return v
+
+
+def seconds(text: str) -> float:
+    """A duration: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    return v
+
+
+_URL_SCHEMES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
+
+
+def mavlink_url(text: str) -> str:
+    """A pymavlink connection string: ``udpin:HOST:PORT`` and the like, or a serial device
+    (``/dev/serial0,921600``). Anything else pymavlink would try to open as a serial port."""
+    if text.startswith("/dev/") or text.upper().startswith("COM"):
+        return text
+    if not text.startswith(_URL_SCHEMES):
+        raise argparse.ArgumentTypeError(
+            f"must be udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device "
+            f"such as /dev/serial0,921600; got {text!r}"
+        )
+    host, _, number = text.partition(":")[2].rpartition(":")
+    if not host:
+        raise argparse.ArgumentTypeError(f"needs HOST:PORT after the scheme, got {text!r}")
+    port(number)
+    return text
+
+
 def add_planes_flags(parser: argparse.ArgumentParser) -> None:
     """``--planes`` and ``--seed``: which planes to fly to (default: the thesis world)."""
     parser.add_argument(
@@ -38,7 +95,7 @@ def add_planes_flags(parser: argparse.ArgumentParser) -> None:
         default=None,
         help='planes as "SLOPE:ASPECT,..." in deg (default: the thesis world)',
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed of everything random")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of everything random")
 
 
 def add_gear_flag(parser: argparse.ArgumentParser) -> None:

@@ -13,7 +13,10 @@ from qr01.cli.common import (
     console,
     error,
     finish_run,
+    mavlink_url,
     planes_from_args,
+    port,
+    seconds,
 )
 from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
@@ -25,6 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``qr01 fly``."""
     parser.add_argument(
         "--connect",
+        type=mavlink_url,
         default=FLY_URL,
         help=f"pymavlink URL of PX4 (default {FLY_URL}, SITL's "
         "offboard port; on the Pi e.g. /dev/serial0,921600)",
@@ -35,10 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="pi",
         help="pi: VL53L5CX + PWM servo; sim: the devices of qr01 sim serve",
     )
-    parser.add_argument("--devices-port", type=int, default=DEVICES_PORT)
+    parser.add_argument("--devices-port", type=port, default=DEVICES_PORT)
     add_planes_flags(parser)
-    parser.add_argument("--connect-timeout-s", type=float, default=30.0)
-    parser.add_argument("--max-time-s", type=float, default=1800.0)
+    parser.add_argument("--connect-timeout-s", type=seconds, default=30.0)
+    parser.add_argument("--max-time-s", type=seconds, default=1800.0)
     parser.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/fly-<timestamp>/)"
     )

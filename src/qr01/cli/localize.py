@@ -26,7 +26,6 @@ if TYPE_CHECKING:
 __all__ = ["add_arguments", "run"]
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``localize`` options to ``parser``."""
     parser.add_argument(

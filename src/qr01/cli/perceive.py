@@ -22,7 +22,7 @@ import math
 import sys
 from typing import TYPE_CHECKING, Any
 
-from qr01.cli.common import EXIT_BAD_INPUT, EXIT_OK
+from qr01.cli.common import EXIT_BAD_INPUT, EXIT_OK, seed
 from qr01.perception.estimate import estimate_plane
 from qr01.perception.frame import FrameFormatError, load_frame_json
 from qr01.perception.validity import ZoneReason
@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="robust LMedS + least squares (default) or the thesis's plain SVD",
     )
     parser.add_argument(
-        "--seed", type=int, default=0, help="seed of the robust fit's hypotheses (default 0)"
+        "--seed", type=seed, default=0, help="seed of the robust fit's hypotheses (default 0)"
     )
     parser.add_argument(
         "--rays",

@@ -13,7 +13,10 @@ from qr01.cli.common import (
     console,
     dump_json,
     error,
+    mavlink_url,
     planes_from_args,
+    port,
+    seconds,
 )
 from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
@@ -25,12 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("action", choices=("serve",), help="serve: a simulated PX4 over MAVLink")
     parser.add_argument(
         "--mavlink",
+        type=mavlink_url,
         default=SERVE_URL,
         help=f"pymavlink URL the server uses (default {SERVE_URL})",
     )
     parser.add_argument(
         "--devices-port",
-        type=int,
+        type=port,
         default=DEVICES_PORT,
         help=f"loopback UDP port for ToF frames and servo (default {DEVICES_PORT})",
     )
@@ -38,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_gear_flag(parser)
     parser.add_argument("--speed", type=float, default=1.0, help="sim seconds per wall second")
     parser.add_argument("--out", type=Path, default=Path("runs/serve"), help="summary folder")
-    parser.add_argument("--max-time-s", type=float, default=3600.0)
+    parser.add_argument("--max-time-s", type=seconds, default=3600.0)
 
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:

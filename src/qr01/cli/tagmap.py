@@ -19,7 +19,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from qr01.cli.common import EXIT_OK, dump_json, error
+from qr01.cli.common import EXIT_OK, dump_json, error, seed
 from qr01.localization.errors import LocalizationError
 
 if TYPE_CHECKING:
@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``tagmap`` options to ``parser``."""
     parser.add_argument("--size-m", default="5x7", metavar="WxH", help="map size, east x north (m)")
     parser.add_argument("--family", default="tagStandard41h12", help="tag family (only 41h12)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of ids and yaws (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of ids and yaws (default 0)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     parser.add_argument(
         "--png-mm-per-px", type=float, default=1.0, help="map.png resolution (mm/px, default 1)"

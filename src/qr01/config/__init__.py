@@ -25,6 +25,7 @@ from qr01.config.schema import (
     ToFConfig,
     VehicleConfig,
 )
+from qr01.files import FileReadError, read_text
 
 __all__ = [
     "BodyConfig",
@@ -89,13 +90,13 @@ def _layer(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
 
 def _read_toml(p: Path) -> dict[str, Any]:
     try:
-        text = p.read_text()
-    except OSError as err:
-        raise ConfigError(f"cannot read configuration {p}: {err.strerror}") from None
+        text = read_text(p, "configuration")
+    except FileReadError as err:
+        raise ConfigError(str(err)) from None
     try:
         return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p} is not valid TOML: {err}") from None
+    except (tomllib.TOMLDecodeError, RecursionError, ValueError) as err:
+        raise ConfigError(f"{p} is not valid TOML: {str(err)[:200]}") from None
 
 
 def load_config(path: str | Path | None = None) -> VehicleConfig:

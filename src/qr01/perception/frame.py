@@ -29,6 +29,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from qr01.files import FileReadError, read_text
 from qr01.ports import _DEFAULT_ZONES, NO_TARGET_STATUS, ToFFrame
 
 __all__ = [
@@ -115,11 +116,13 @@ def load_frame_json(path: str | Path, n_zones: int = _DEFAULT_ZONES) -> ToFFrame
     """
     p = Path(path)
     try:
-        text = p.read_text()
-    except OSError as err:
-        raise FrameFormatError(f"cannot read frame file {p}: {err.strerror}") from None
+        text = read_text(p, "frame file")
+    except FileReadError as err:
+        raise FrameFormatError(str(err)) from None
     try:
         obj = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise FrameFormatError(f"{p} is not valid JSON: {err}") from None
+    except RecursionError:
+        raise FrameFormatError(f"{p} is nested too deeply to be a frame") from None
+    except ValueError as err:  # JSONDecodeError, or an integer of more than 4300 digits
+        raise FrameFormatError(f"{p} is not valid JSON: {str(err)[:200]}") from None
     return parse_frame_obj(obj, str(p), n_zones)

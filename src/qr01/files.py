@@ -1,0 +1,48 @@
+"""Reading the small text files users give on the command line (configs, ToF frames, maps),
+without hanging or crashing on the wrong kind of file. Imports nothing of QR01."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+#: Larger than any file QR01 reads by a wide margin (a frame is ~1 kB, a config ~10 kB).
+MAX_TEXT_BYTES = 4 * 1024 * 1024
+
+
+class FileReadError(ValueError):
+    """The file cannot be read as text; the message names the file and the problem."""
+
+
+def read_text(path: str | Path, what: str, max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of a regular file of at most ``max_bytes``.
+
+    A FIFO or a device (``/dev/zero``) would block or never end, so only regular files are
+    read; ``what`` names the file in the message ("frame file", "configuration").
+
+    Raises
+    ------
+    FileReadError
+        If the file is missing, not a regular file, too large, unreadable or not UTF-8.
+    """
+    p = Path(path)
+    try:
+        st = os.stat(p)
+    except OSError as err:
+        raise FileReadError(f"cannot read {what} {p}: {err.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise FileReadError(f"{what} {p} is not a regular file")
+    if st.st_size > max_bytes:
+        raise FileReadError(f"{what} {p} is {st.st_size} bytes, more than {max_bytes}")
+    try:
+        with p.open("rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as err:
+        raise FileReadError(f"cannot read {what} {p}: {err.strerror}") from None
+    if len(data) > max_bytes:
+        raise FileReadError(f"{what} {p} is more than {max_bytes} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise FileReadError(f"{what} {p} is not UTF-8 text (byte {err.start})") from None
