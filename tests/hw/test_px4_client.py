@@ -374,3 +374,33 @@ def test_devices_survive_absurdly_nested_json(cfg):
         attacker.close()
         client.close()
         server.close()
+
+
+def test_many_peers_on_the_udpin_port_neither_crash_nor_get_the_setpoints(px4):
+    # hardening: "Set changed size during iteration" from pymavlink's peer set, and every
+    # peer that sent a datagram received QR01's set-points
+    import socket
+
+    import numpy as np
+
+    from qr01.ports import PositionSetpoint
+
+    peer, link, port = px4
+    _settle(link)
+    others = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]
+    try:
+        for _ in range(30):
+            for s in others:
+                s.sendto(b"\xfd\x00", ("127.0.0.1", port))  # junk: enough to join the set
+            link.send_setpoint(PositionSetpoint(np.array([1.0, 2.0, 3.0])), 0.0)
+            time.sleep(0.01)
+        time.sleep(0.3)
+        assert link.error is None and not link.lost
+        for s in others:
+            s.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                s.recv(4096)  # nothing was sent to a peer that is not the autopilot
+        assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in peer.received)
+    finally:
+        for s in others:
+            s.close()

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import threading
 import time
 from dataclasses import dataclass
@@ -151,6 +152,7 @@ class MavlinkVehicle:
         self._texts: list[tuple[float, str]] = []  # STATUSTEXT warnings, newest last
         self._setpoint: PositionSetpoint | None = None
         self._target: tuple[int, int] | None = None  # the autopilot we fly: (system, component)
+        self._peer: tuple[str, int] | None = None  # its address on a udpin link
         self.refusal: str | None = None
         self._stop = threading.Event()
         self._threads = [
@@ -169,14 +171,34 @@ class MavlinkVehicle:
 
     def _read_forever(self) -> None:
         m = self._mavutil.mavlink
+        fd = getattr(self.conn, "fd", None)
         while not self._stop.is_set():
-            try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.1)
-            except OSError:
-                continue
-            if msg is None:
-                continue
-            self._take(msg, m)
+            if fd is not None:  # wait outside the lock, read inside it
+                select.select([fd], [], [], 0.1)
+            with self._lock:  # pymavlink's udpin adds peers while reading, sends while writing
+                while True:
+                    try:
+                        msg = self.conn.recv_match(blocking=fd is None, timeout=0.1)
+                    except OSError:
+                        msg = None
+                    if msg is None:
+                        break
+                    self._take(msg, m)
+                    self._learn_peer(msg)
+
+    def _learn_peer(self, msg: Any) -> None:
+        """On a udpin link, remember the address the chosen autopilot's heartbeats come from:
+        set-points and commands then go to it alone, not to every peer that sent a datagram."""
+        alive = getattr(self.conn, "clients_last_alive", None)
+        if not alive or msg.get_type() != "HEARTBEAT":
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == self._target:
+            self._peer = max(alive, key=alive.get)  # the datagram just read
+
+    def _pin_peer(self) -> None:
+        """Before a write on a udpin link: the chosen autopilot is the only destination."""
+        if self._peer is not None and getattr(self.conn, "clients", None) is not None:
+            self.conn.clients = {self._peer}
 
     def _take(self, msg: Any, m: Any) -> None:
         """One message from the link: only the chosen autopilot's count."""
@@ -241,6 +263,7 @@ class MavlinkVehicle:
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
+                self._pin_peer()
                 if now >= next_hb:
                     self.conn.mav.heartbeat_send(
                         m.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -363,6 +386,7 @@ class MavlinkVehicle:
     def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None:
         """Replace the streamed set-point (sent at once and then at ``stream_hz``)."""
         with self._lock:
+            self._pin_peer()
             self._setpoint = sp
             if self._target is not None:
                 self._send_setpoint(sp)
@@ -381,6 +405,7 @@ class MavlinkVehicle:
         p = list(params) + [0.0] * (7 - len(params))
         sent = time.monotonic()
         with self._lock:
+            self._pin_peer()
             self.conn.mav.command_long_send(self._target[0], self._target[1], command, 0, *p)
         deadline = sent + timeout_s
         result = None
