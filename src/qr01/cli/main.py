@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "the landing mission in simulation"),
     "campaign": ("campaign", "many randomized landings: success vs slope, failures"),
     "view": ("view", "MuJoCo's interactive viewer following a live run"),
-    "sim": ("sim", "sim serve: the simulation as a PX4 over MAVLink, in real time"),
+    "sim": ("sim", "sim serve|px4|airframe: the simulation behind a stand-in or real PX4"),
     "fly": ("fly", "the landing mission on PX4 over MAVLink with real or sim devices"),
 }
 

@@ -91,3 +91,68 @@ def plot_run(s: dict[str, np.ndarray], phases: list[str], out: Path) -> list[Pat
     ax[1].set(xlabel="time [s]", ylabel="height [m]", title="altitude")
     paths.append(_save(fig, out / "trajectory.png"))
     return paths
+
+
+def plot_px4_estimate(ev: dict[str, np.ndarray], path: Path) -> Path:
+    """PX4's EKF2 against the simulator's truth: position, position error, velocity error.
+
+    Parameters
+    ----------
+    ev : dict
+        ``t`` (s, shape (n,)), ``est_pos``, ``true_pos``, ``est_vel``, ``true_vel`` (world
+        ENU, m and m/s, shape (n, 3)), as :func:`qr01.sim.px4_run.estimate_vs_truth` gives.
+    path : Path
+        The PNG to write.
+    """
+    t = ev["t"]
+    axes_names = ("x east", "y north", "z up")
+    colours = ("C0", "C1", "C2")
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    for j, (name, c) in enumerate(zip(axes_names, colours, strict=True)):
+        ax[0].plot(t, ev["true_pos"][:, j], color=c, lw=1.0, label=f"{name} truth")
+        ax[0].plot(t, ev["est_pos"][:, j], color=c, lw=1.0, ls="--", label=f"{name} EKF2")
+        ax[1].plot(t, (ev["est_pos"][:, j] - ev["true_pos"][:, j]) * 100, color=c, lw=0.8,
+                   label=name)  # fmt: skip
+        ax[2].plot(t, (ev["est_vel"][:, j] - ev["true_vel"][:, j]) * 100, color=c, lw=0.8,
+                   label=name)  # fmt: skip
+    ax[0].set(ylabel="position [m]", title="PX4 EKF2 (vehicle_local_position) against MuJoCo")
+    ax[1].set(ylabel="position error [cm]")
+    ax[2].set(ylabel="velocity error [cm/s]", xlabel="PX4 time [s]")
+    ax[0].legend(fontsize=7, ncol=3)
+    ax[1].legend(fontsize=7, ncol=3)
+    for a in ax[1:]:
+        a.axhline(0.0, color="0.6", lw=0.6)
+    return _save(fig, path)
+
+
+def plot_innovations(inn: dict[str, tuple[np.ndarray, np.ndarray]], path: Path) -> Path:
+    """EKF2's innovations (estimator_innovations): GPS position, GPS velocity, baro and
+    magnetometer, one panel each (PX4's units: m, m/s, gauss; NED).
+
+    Parameters
+    ----------
+    inn : dict of str to (ndarray, ndarray)
+        Name -> (t (s), values shape (n, k)), as :func:`qr01.sim.px4_run.innovations` gives.
+    path : Path
+    """
+    panels = (
+        ("position [m]", (("gps_hpos", ("GPS N", "GPS E")), ("gps_vpos", ("GPS D",)))),
+        ("velocity [m/s]", (("gps_hvel", ("GPS vN", "GPS vE")), ("gps_vvel", ("GPS vD",)))),
+        ("baro height [m]", (("baro_vpos", ("baro",)),)),
+        ("magnetometer [G]", (("mag_field", ("mag x", "mag y", "mag z")),)),
+    )
+    fig, ax = plt.subplots(len(panels), 1, figsize=(9, 9), sharex=True)
+    for a, (label, series) in zip(ax, panels, strict=True):
+        for key, names in series:
+            if key not in inn:
+                continue
+            t, v = inn[key]
+            for j, name in enumerate(names):
+                a.plot(t, v[:, j], lw=0.7, label=name)
+        a.set_ylabel(label)
+        a.axhline(0.0, color="0.6", lw=0.6)
+        if a.lines:
+            a.legend(fontsize=7, ncol=3)
+    ax[0].set_title("EKF2 innovations (estimator_innovations, NED)")
+    ax[-1].set_xlabel("PX4 time [s]")
+    return _save(fig, path)

@@ -26,6 +26,11 @@ FIGURES = (
     ("fig44_servo.png", "Fig. 44: servo target against actual"),
     ("trajectory.png", "Trajectory"),
 )
+#: figures of a run with real PX4 (``qr01 sim px4``), shown when they are there
+PX4_FIGURES = (
+    ("px4_estimate.png", "PX4 EKF2 position and velocity against the simulator's truth"),
+    ("px4_innovations.png", "EKF2 innovations: GPS, barometer, magnetometer"),
+)
 SNAPSHOTS = (
     ("hover", "hovering over the plane"),
     ("legs_set", "legs set, descent starts"),
@@ -148,6 +153,45 @@ def facts_table(summary: dict[str, Any]) -> str:
     return f'<table class="facts" id="facts"><tbody>{body}</tbody></table>'
 
 
+def px4_html(out: Path, summary: dict[str, Any]) -> str:
+    """The PX4 section: lockstep counters, EKF2's errors against the truth and the PX4
+    figures; empty for a run without PX4 (``qr01 simulate``, ``qr01 fly``)."""
+    px4, bridge = summary.get("px4"), summary.get("bridge")
+    figs = "".join(_figure(out / f, c) for f, c in PX4_FIGURES if (out / f).exists())
+    if not (px4 or bridge or figs):
+        return ""
+    rows: list[tuple[str, Any]] = []
+    if px4:
+        rows += [
+            ("PX4 binary", px4.get("bin") or "started by the user (--bridge-only)"),
+            ("airframe", f"{px4.get('autostart')} ({px4.get('airframe')})"),
+            ("ULog", ", ".join(px4.get("ulogs", [])) or "-"),
+            ("session ended", px4.get("ended", "")),
+        ]
+    if bridge:
+        cap = bridge.get("lockstep_capacity")
+        rows += [
+            ("lockstep ticks", f"{bridge.get('ticks')} ({bridge.get('missed')} missed)"),
+            ("longest wait for PX4", f"{1e3 * bridge.get('max_answer_wait_s', 0.0):.1f} ms"),
+            ("lockstep capacity", "-" if cap is None else f"{cap:.2f}x real time, unpaced"),
+        ]
+    est = (px4 or {}).get("estimate") or {}
+    if est.get("pos_rms_m"):
+        rms = est["pos_rms_m"]
+        vel = est.get("vel_rms_mps", [None] * 3)
+        rows += [
+            ("EKF2 position RMS error x, y, z", ", ".join(_num(v, ".3f") for v in rms) + " m"),
+            ("EKF2 velocity RMS error x, y, z", ", ".join(_num(v, ".3f") for v in vel) + " m/s"),
+            ("PX4 version (ULog)", est.get("px4_version") or "-"),
+        ]
+    fly = summary.get("fly")
+    if fly:
+        rows.append(("mission run folder", f"{fly.get('run_folder')}/ (judged from PX4's belief)"))
+    body = "".join(f"<tr><td>{_e(k)}</td><td>{_e(v)}</td></tr>" for k, v in rows)
+    table = f'<table class="facts" id="px4"><tbody>{body}</tbody></table>' if rows else ""
+    return table + (f'<div class="figs">{figs}</div>' if figs else "")
+
+
 def _figure(path: Path, caption: str) -> str:
     alt = _e(caption)
     return (
@@ -253,6 +297,9 @@ def render_html(out: Path, summary: dict[str, Any]) -> str:
         )
     if figs:
         sections += ["<h2>Time plots</h2>", f'<div class="figs">{figs}</div>']
+    px4 = px4_html(out, summary)
+    if px4:
+        sections += ["<h2>PX4</h2>", px4]
     if mcap:
         sections += ["<h2>Log</h2>", mcap]
     return (
@@ -273,9 +320,14 @@ def write_report(out: Path, result: Any) -> Path:
     result : RunResult
         Its ``summary()`` fills the tables.
     """
+    return write_summary_report(out, result.summary())
+
+
+def write_summary_report(out: Path, summary: dict[str, Any]) -> Path:
+    """Write ``report.html`` into ``out`` from a ``summary.json`` object (atomically)."""
     out = Path(out)
     path = out / REPORT_NAME
     tmp = path.with_name(path.name + ".part")
-    tmp.write_text(render_html(out, result.summary()), encoding="utf-8")
+    tmp.write_text(render_html(out, summary), encoding="utf-8")
     os.replace(tmp, path)
     return path

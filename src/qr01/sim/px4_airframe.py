@@ -24,20 +24,18 @@ script (``init.d-posix/airframes/<ID>_<model>`` with ``param set-default`` lines
 environment file of ``PX4_PARAM_<name>=<value>`` lines, which PX4's SITL ``rcS`` applies
 after any airframe, so it works with a stock airframe such as ``10016_none_iris``.
 
-Run ``python -m qr01.sim.px4_airframe --out DIR`` to write both.
+``qr01 sim airframe --out DIR`` writes both.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qr01.config import VehicleConfig, load_config
+from qr01.config import VehicleConfig
 from qr01.config.schema import PropulsionConfig
 from qr01.control.flight import Airframe
 from qr01.hw.frames import flu_to_frd
@@ -275,29 +273,6 @@ def write_airframe(
     env = out_dir / f"{model_name}.env"
     env.write_text(env_file(cfg, params))
     return script, env
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m qr01.sim.px4_airframe [--config F] --out DIR``."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", type=Path, default=None, help="vehicle TOML")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--id", type=int, default=DEFAULT_AUTOSTART_ID, help="SYS_AUTOSTART")
-    parser.add_argument("--model", default=DEFAULT_MODEL_NAME, help="PX4_SIM_MODEL name")
-    args = parser.parse_args(argv)
-    cfg = load_config(args.config) if args.config else load_config()
-    script, env = write_airframe(cfg, args.out, args.id, args.model)
-    print(f"airframe: {script}\nparameters: {env}")
-    hover = next(p for p in airframe_params(cfg) if p.name == "MPC_THR_HOVER")
-    print(
-        f"MPC_THR_HOVER {hover.text()} ({hover.comment}); THR_MDL_FAC "
-        f"{thrust_model_factor(cfg.propulsion):.3f}; checked against {PX4_VERSION_CHECKED}"
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
 
 
 __all__ = [

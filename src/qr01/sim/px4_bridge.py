@@ -75,6 +75,11 @@ SIM_SYSID, SIM_COMPID = 1, 200  # what Gazebo's plugin uses
 GPS_FIX_3D = 3
 GRAVITY_STD = 9.80665  # for HIL_STATE_QUATERNION's mG
 UTC_START_US = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: GPS time at t = 0, fixed
+#: columns of :meth:`Px4Bridge.truth_series`
+TRUTH_COLUMNS = (
+    "t", "wall", "x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
+    "wx", "wy", "wz", "tilt_deg", "armed", "thrust_n",
+)  # fmt: skip
 
 
 class BridgeError(RuntimeError):
@@ -109,6 +114,12 @@ class BridgeStats:
         next one on.
     gps, mag, baro, state_quaternion, distance : int
         Messages or fields sent.
+    max_answer_wait_s, answer_wait_s : float
+        Longest and total wall time a lockstep tick waited for PX4's answer (s).
+    busy_s : float
+        Wall time spent in :meth:`Px4Bridge.step_once` without the pacing sleep (s): physics,
+        sensors, devices and the wait for PX4. Simulated time over it is the speed the
+        lockstep pair could reach unpaced.
     """
 
     ticks: int = 0
@@ -123,6 +134,8 @@ class BridgeStats:
     state_quaternion: int = 0
     distance: int = 0
     max_answer_wait_s: float = 0.0
+    answer_wait_s: float = 0.0
+    busy_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -218,6 +231,9 @@ class Px4Bridge:
         Also send DISTANCE_SENSOR (downward, one ray from the ToF position along body -z) at
         the ToF rate.
     gear : {"linkage", "kinematic"}, optional
+    truth_hz : float or None
+        Record MuJoCo's ground truth at this rate of simulated time (see
+        :meth:`truth_series`); None: record nothing.
     """
 
     def __init__(
@@ -233,6 +249,7 @@ class Px4Bridge:
         rotor_outputs: tuple[int, int, int, int] = (0, 1, 2, 3),
         distance_sensor: bool = False,
         gear: str | None = None,
+        truth_hz: float | None = None,
     ):
         if speed is not None and not (0.05 <= speed <= 100.0):
             raise ValueError(f"speed must be in [0.05, 100] or None, got {speed}")
@@ -240,6 +257,8 @@ class Px4Bridge:
             raise ValueError(f"rotor_outputs must be 4 distinct indices, got {rotor_outputs}")
         if not all(0 <= i < 16 for i in rotor_outputs):
             raise ValueError(f"rotor_outputs must be in [0, 15], got {rotor_outputs}")
+        if truth_hz is not None and not (0.1 <= truth_hz <= 1000.0):
+            raise ValueError(f"truth_hz must be in [0.1, 1000] or None, got {truth_hz}")
         os.environ.setdefault("MAVLINK20", "1")
         from pymavlink.dialects.v20 import common as mavlink
 
@@ -266,6 +285,8 @@ class Px4Bridge:
             "tof": _Every(cfg.tof.rate_hz),
         }
         self._state_q: _Every | None = None  # HIL_STATE_QUATERNION once PX4 asks for it
+        self._truth_rate = _Every(truth_hz) if truth_hz is not None else None
+        self._truth: dict[str, list[float]] = {c: [] for c in TRUTH_COLUMNS}
         # one generator per sensor, all from the scenario's seed
         rngs = np.random.default_rng([scenario.seed, SIMULATOR_TCP_PORT]).spawn(4)
         on = px4.noise.enabled
@@ -532,8 +553,9 @@ class Px4Bridge:
         """
         if self._link is None:
             raise BridgeError("PX4 is not connected: call wait_for_px4() first")
+        wall0 = time.monotonic()
         if self._t0_wall is None:
-            self._t0_wall, self._sim_t0 = time.monotonic(), self.sim.time_s
+            self._t0_wall, self._sim_t0 = wall0, self.sim.time_s
         t_us = self.time_usec
         tof_due = self._rates["tof"].due(t_us)
         fields, gps = self._send_sensors(t_us, tof_due)
@@ -561,10 +583,44 @@ class Px4Bridge:
             self.devices.send_frame()
         if self._tick % max(1, round(1.0 / self.cfg.judge.rate_hz / self.dt_s)) == 0:
             self.judge.observe_sim(self.sim, self.px4_armed)
+        if self._truth_rate is not None and self._truth_rate.due(t_us):
+            self._record_truth(t_us, wall0)
         self.sim.step(self.steps_per_tick)
         self._tick += 1
+        s.busy_s += time.monotonic() - wall0
         self._pace()
         return Tick(t_us, fields, gps, answered, lockstep)
+
+    def _record_truth(self, t_us: int, wall_s: float) -> None:
+        pos, vel, quat, rate = self.sim.state_lists()
+        row = (
+            t_us * 1e-6,
+            wall_s,
+            *pos,
+            *vel,
+            *quat,
+            *rate,
+            self.sim.tilt_deg(),
+            float(self.px4_armed),
+            float(np.sum(self.rotor_thrusts_n())),
+        )
+        for c, v in zip(TRUTH_COLUMNS, row, strict=True):
+            self._truth[c].append(float(v))
+
+    def truth_series(self) -> dict[str, NDArray[np.float64]]:
+        """MuJoCo's ground truth as recorded at ``truth_hz`` (empty columns when off).
+
+        Returns
+        -------
+        dict of str to ndarray, each shape (n,)
+            ``t`` PX4's clock at the sample (s: the HIL_SENSOR time of the state, which is
+            PX4's ``timestamp`` of what it estimates from it), ``wall`` the monotonic wall
+            clock (s), ``x, y, z`` body origin world ENU (m), ``vx, vy, vz`` world ENU (m/s),
+            ``qw, qx, qy, qz`` attitude world ENU <- body FLU, ``wx, wy, wz`` body FLU rates
+            (rad/s), ``tilt_deg``, ``armed`` (PX4's armed bit, 0/1) and ``thrust_n`` (sum of
+            the rotor thrust commands, N).
+        """
+        return {c: np.asarray(v, dtype=float) for c, v in self._truth.items()}
 
     def _await_answer(self, t_us: int, block: bool) -> bool:
         if not block:
@@ -579,6 +635,7 @@ class Px4Bridge:
             self._receive(wait)
         waited = time.monotonic() - start
         self.stats.max_answer_wait_s = max(self.stats.max_answer_wait_s, waited)
+        self.stats.answer_wait_s += waited
         return self._answered_us >= t_us
 
     def _pace(self) -> None:
@@ -635,6 +692,9 @@ class Px4Bridge:
             "actuator_msgs": s.actuator_msgs,
             "gps_msgs": s.gps,
             "max_answer_wait_s": s.max_answer_wait_s,
+            "answer_wait_s": s.answer_wait_s,
+            "busy_s": s.busy_s,
+            "lockstep_capacity": (self.sim.time_s - self._sim_t0) / s.busy_s if s.busy_s else None,
             "px4_armed": self.px4_armed,
         }
         return out

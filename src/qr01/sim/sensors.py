@@ -307,6 +307,26 @@ def enu_to_geodetic(
     return math.degrees(lat), math.degrees(lon), alt0_m + up
 
 
+def geodetic_to_enu(
+    lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float, lon0_deg: float, alt0_m: float
+) -> NDArray[np.float64]:
+    """Latitude, longitude (deg), altitude AMSL (m) -> local ENU offset (m), shape (3,).
+
+    PX4's azimuthal equidistant projection (``MapProjection::project`` in lib/geo), the
+    inverse of :func:`enu_to_geodetic`: it places PX4's local origin (``ref_lat``,
+    ``ref_lon``, ``ref_alt`` of vehicle_local_position) in the simulator's world.
+    """
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    cos_dlon = math.cos(lon - lon0)
+    arg = math.sin(lat0) * math.sin(lat) + math.cos(lat0) * math.cos(lat) * cos_dlon
+    c = math.acos(min(1.0, max(-1.0, arg)))
+    k = 1.0 if abs(c) < 1e-12 else c / math.sin(c)
+    north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * cos_dlon)
+    east = k * math.cos(lat) * math.sin(lon - lon0)
+    return np.array([east * EARTH_RADIUS_M, north * EARTH_RADIUS_M, alt_m - alt0_m])
+
+
 @dataclass(frozen=True)
 class GpsSample:
     """One GPS fix as HIL_GPS carries it (before scaling to the message's integers).
