@@ -100,6 +100,7 @@ def test_geometry_and_ports_import_only_geometry():
         ("hw", {"sim", "campaign", "cli", "design"}),
         ("sim", {"campaign", "cli", "design"}),
         ("campaign", {"cli", "hw", "design"}),
+        ("localization", {"sim", "hw", "log", "campaign", "cli", "control", "design"}),
         ("design", {"sim", "hw", "log", "campaign", "cli", "control"}),
     ],
 )

@@ -27,7 +27,7 @@ def dump_json(obj: Any) -> None:
 
 def error(message: str) -> int:
     """Print a one-line error and return :data:`EXIT_BAD_INPUT`."""
-    console.print(f"[red]error:[/red] {message}", highlight=False)
+    console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
     return EXIT_BAD_INPUT
 
 
