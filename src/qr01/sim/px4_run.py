@@ -529,6 +529,8 @@ def run_px4(
     stop_timeout_s: float = 10.0,
     plots: bool = True,
     log: Log = print,
+    sim_port: int = 4560,
+    devices_port: int = DEVICES_PORT,
 ) -> Px4RunResult:
     """Fly ``scenario`` with PX4 SITL on the simulation and write the run folder ``out``.
 
@@ -559,6 +561,8 @@ def run_px4(
         Write the figures.
     log : callable
         Where progress lines go.
+    sim_port, devices_port : int
+        TCP port PX4 connects to (4560 for instance 0) and the loopback device port.
 
     Raises
     ------
@@ -566,7 +570,7 @@ def run_px4(
         When PX4 cannot be started or never connects (bad input or a broken build).
     """
     from qr01.log.store import write_json, write_series
-    from qr01.sim.px4_bridge import SIMULATOR_TCP_PORT, Px4Bridge
+    from qr01.sim.px4_bridge import Px4Bridge
 
     if bridge_only == (px4_bin is not None):
         raise Px4RunError("give a PX4 binary, or bridge_only without one")
@@ -576,16 +580,18 @@ def run_px4(
     bridge = Px4Bridge(
         cfg,
         scenario,
-        port=SIMULATOR_TCP_PORT,
-        devices_port=DEVICES_PORT,
+        port=sim_port,
+        devices_port=devices_port,
         speed=speed,
         gear=gear,
         truth_hz=TRUTH_HZ,
     )
     stop = threading.Event()
-    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    for s in old:
-        signal.signal(s, lambda *_: stop.set())
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in old:
+            signal.signal(s, lambda *_: stop.set())
     proc: subprocess.Popen | None = None
     mission: MissionThread | None = None
     ended = ""
@@ -606,7 +612,7 @@ def run_px4(
                     scenario.planes,
                     scenario.seed,
                     f"udpin:127.0.0.1:{OFFBOARD_PORT}",
-                    DEVICES_PORT,
+                    bridge.devices.port,
                     out / "fly",
                     lambda: console_has(launch.console_log, READY_TEXT),
                     max_time_s=budget,
