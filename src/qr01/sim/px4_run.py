@@ -648,6 +648,9 @@ def run_px4(
             "aborted": fly["aborted"] if fly else None,
             "success": fly["success"] if fly else False,
             "waited_for_ready": mission.waited_ready,
+            # fly's clock origin on the wall clock of truth.parquet's "wall" column (s): a
+            # row of fly/timeseries.parquet at t is at PX4 time interp(t0_wall + t, wall, t)
+            "t0_wall": mission.t0_wall,
         }
         reason = mission.error or (fly["aborted"] if fly else "the mission did not run")
         if reason and not stop.is_set():
@@ -737,7 +740,8 @@ def estimate_vs_truth(
     -------
     dict
         ``t`` (s, PX4's clock, shape (n,)), ``est_pos``, ``est_vel``, ``true_pos``,
-        ``true_vel`` (world ENU, m and m/s, shape (n, 3)), ``origin_enu_m`` (shape (3,)).
+        ``true_vel`` (world ENU, m and m/s, shape (n, 3)), ``origin_enu_m`` (shape (3,)),
+        ``t_origin`` (s: when EKF2 first had its global origin, NaN if never).
     """
     from qr01.hw.frames import ned_to_enu
     from qr01.log.ulog import interp_columns
@@ -762,6 +766,7 @@ def estimate_vs_truth(
     true_pos = interp_columns(tt, np.column_stack([truth["x"], truth["y"], truth["z"]]), t)
     true_vel = interp_columns(tt, np.column_stack([truth["vx"], truth["vy"], truth["vz"]]), t)
     return {
+        "t_origin": float(lp["t"][ref[0]]) if len(ref) else float("nan"),
         "t": t,
         "est_pos": est_pos,
         "est_vel": est_vel,
@@ -771,12 +776,18 @@ def estimate_vs_truth(
     }
 
 
-def innovations(ulog: Any) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+def innovations(
+    ulog: Any, since_s: float = -np.inf
+) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """EKF2's innovations that a GPS, baro and magnetometer vehicle has, as name -> (t (s),
-    values (n, k)); PX4's units (m, m/s, gauss, rad), NED."""
+    values (n, k)); PX4's units (m, m/s, gauss, rad), NED. ``since_s``: drop what came
+    before (EKF2 publishes meaningless values, e.g. 5e6 m of GPS innovation, before it has
+    its origin)."""
     if not ulog.has("estimator_innovations"):
         return {}
     d = ulog.topics["estimator_innovations"]
+    keep = d["t"] >= since_s
+    d = {k: v[keep] for k, v in d.items()}
     out: dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
     for name, n in (
         ("gps_hpos", 2),
@@ -821,7 +832,8 @@ def _estimate_report(
     if not ulog.has("vehicle_local_position") or not len(truth["t"]):
         return {"error": "the ULog has no vehicle_local_position", "topics": ulog.available}
     ev = estimate_vs_truth(cfg, ulog, truth)
-    inn = innovations(ulog)
+    since = ev["t_origin"] if np.isfinite(ev["t_origin"]) else -np.inf
+    inn = innovations(ulog, since)
     pos_err, vel_err = ev["est_pos"] - ev["true_pos"], ev["est_vel"] - ev["true_vel"]
     res: dict[str, Any] = {
         "ulog": ulog_path.name,
