@@ -135,6 +135,13 @@ def test_command_line_and_airframe_overlay(cfg, build, tmp_path):
     assert env["PATH"] == "/usr/bin" and env["HOME"] == "/root"
 
 
+def test_paths_are_absolute_for_a_relative_run_folder(cfg, build, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    launch = prepare_px4(cfg, build, Path("runs/a"), base_env={})
+    assert all(Path(a).is_absolute() for a in launch.argv[5:])
+    assert launch.workdir == tmp_path / "runs/a/px4" and launch.console_log.is_absolute()
+
+
 def test_env_airframe_is_the_stock_quad_with_parameters(cfg, build, tmp_path):
     launch = prepare_px4(cfg, build, tmp_path / "run", airframe="env", base_env={})
     assert launch.autostart_id == 10016 and launch.env["PX4_SYS_AUTOSTART"] == "10016"

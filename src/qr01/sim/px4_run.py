@@ -284,6 +284,7 @@ def prepare_px4(
         raise Px4RunError(f"PX4 instance must be in [0, 9], got {instance}")
     etc = px4_etc_dir(px4_bin)
     out.mkdir(parents=True, exist_ok=True)
+    out = out.resolve()  # PX4 starts in its working folder: every path must be absolute
     workdir = out / "px4"
     workdir.mkdir(exist_ok=True)
     params = airframe_params(cfg)

@@ -1,0 +1,65 @@
+"""Opt in: real PX4 SITL lands on the thesis's three planes (``pytest -m px4``).
+
+Needs a PX4 build (``QR01_PX4_BIN=.../build/px4_sitl_default/bin/px4``, PX4's own
+``make px4_sitl_default``) and, because PX4 binds every interface, a network namespace with
+only loopback: the test runs ``qr01 sim px4`` directly when this process already is in one,
+else it makes its own (``ip netns add``; needs root and iproute2) and runs the command inside
+it, else it skips. ``QR01_PX4_TEST_CONFIG`` names a vehicle TOML to layer over the default
+(e.g. ``bench/px4_descent_slow.toml``). The default ``pytest`` run never selects this test.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from qr01.sim.px4_run import PX4_BIN_ENV, interfaces_up
+
+pytestmark = pytest.mark.px4
+SRC = Path(__file__).resolve().parents[2] / "src"
+
+
+def _netns_prefix(request: pytest.FixtureRequest) -> list[str]:
+    """[] inside a loopback-only namespace, else ``ip netns exec NAME`` of a fresh one."""
+    if all(lo for _, lo in interfaces_up()):
+        return []
+    ip = shutil.which("ip")
+    if ip is None or os.geteuid() != 0:
+        pytest.skip(
+            "not in a loopback-only network namespace and cannot make one (needs root and "
+            "iproute2): run `ip netns exec px4ns pytest -m px4`"
+        )
+    name = f"qr01test{os.getpid()}"
+    made = subprocess.run([ip, "netns", "add", name], capture_output=True, text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot make a network namespace: {made.stderr.strip()}")
+    request.addfinalizer(lambda: subprocess.run([ip, "netns", "delete", name], check=False))
+    subprocess.run([ip, "-n", name, "link", "set", "lo", "up"], check=True)
+    return [ip, "netns", "exec", name]
+
+
+def test_real_px4_lands_on_the_thesis_planes(request, tmp_path):
+    px4_bin = os.environ.get(PX4_BIN_ENV)
+    if not px4_bin:
+        pytest.skip(f"set {PX4_BIN_ENV} to PX4 SITL's build/px4_sitl_default/bin/px4")
+    prefix = _netns_prefix(request)
+    cmd = [*prefix, sys.executable, "-m", "qr01.cli", "sim", "px4", "--px4-bin", px4_bin]
+    cmd += ["--out", str(tmp_path / "run"), "--json", "--no-plots"]
+    if os.environ.get("QR01_PX4_TEST_CONFIG"):
+        cmd += ["--config", os.environ["QR01_PX4_TEST_CONFIG"]]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, env=env)
+    assert r.returncode in (0, 1), r.stderr[-3000:]
+    summary = json.loads(r.stdout)
+    assert len(summary["landings"]) == 3
+    assert summary["bridge"]["missed"] == 0
+    assert (tmp_path / "run" / "px4.ulg").is_file()
+    assert summary["px4"]["exit"] == 0  # PX4 stopped cleanly on SIGTERM
+    failures = [o["failure"] for o in summary["landings"] if not o["landed"]]
+    assert summary["success"] and not failures, failures
