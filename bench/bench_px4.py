@@ -111,6 +111,15 @@ def trajectory_metrics(traj: dict[str, np.ndarray], spans: dict, plane_xy: tuple
             "mean_rate_mps": float(-np.mean(traj["vz"][sel])) if sel.any() else None,
             "height_m": float(traj["z"][sel][0] - traj["z"][sel][-1]) if sel.any() else None,
         }
+    if "descend" in spans:
+        # impact: the last sample of the descent before the body stops (vz > -5 cm/s); the
+        # judge's first-contact speed is sampled at its rate and may fall after the impact
+        a = spans["descend"][0]
+        idx = np.flatnonzero(t >= a)
+        vz = traj["vz"][idx]
+        stop = np.flatnonzero((vz[1:] > -0.05) & (vz[:-1] < -0.1))
+        if len(stop):
+            m.setdefault("descent", {})["impact_speed_mps"] = float(-vz[stop[0]])
     armed = np.flatnonzero(traj["armed"] > 0.5)
     if len(armed):
         m["mission_s"] = float(t[armed[-1]] - t[armed[0]])
@@ -150,6 +159,157 @@ def landing_numbers(summary: dict) -> dict:
         "est_slope_deg": o.get("est_slope_deg"),
         "failure": o.get("failure"),
     }
+
+
+# ------------------------------------------------------------------------------ figure
+
+
+def _armed_traj(folder: Path, px4: bool, summary: dict | None = None) -> dict:
+    """Truth from the first arming on (t = 0 at arming), with the first target's spans."""
+    if px4:
+        tr = read_series(folder / "truth.parquet")
+        fly = read_series(folder / "fly" / "timeseries.parquet")
+        t_px4 = np.interp(summary["fly"]["t0_wall"] + fly["t"], tr["wall"], tr["t"])
+        spans = _phase_spans(t_px4, fly["phase"], fly["target"])
+    else:
+        tr = read_series(folder / "timeseries.parquet")
+        spans = _phase_spans(tr["t"], tr["phase"], tr["target"])
+    t_arm = tr["t"][np.flatnonzero(tr["armed"] > 0.5)[0]]
+    out = {k: tr[k] for k in ("x", "y", "z", "vz")} | {"t": tr["t"] - t_arm}
+    out["spans"] = {k: [a - t_arm, b - t_arm] for k, (a, b) in spans.items()}
+    return out
+
+
+def plot_comparison(out: Path, case: str, png: Path) -> Path:
+    """Climb, transit and descent of one case, PX4 against the in-process autopilot, and
+    the mission times of every case."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    doc = json.loads((out / "results.json").read_text())
+    res = next(c for c in doc["cases"] if c["name"] == case)
+    summary = json.loads((out / case / "px4" / "summary.json").read_text())
+    px4 = _armed_traj(out / case / "px4", True, summary)
+    sim = _armed_traj(out / case / "sim", False)
+    goal = np.asarray(res["planes"][0]["centre_m"][:2])
+    fig, ax = plt.subplots(2, 2, figsize=(11, 7.5))
+    for tr, label, style in ((px4, "PX4 SITL", "-"), (sim, "in-process autopilot", "--")):
+        ax[0, 0].plot(tr["t"], tr["z"], style, lw=1.2, label=label)
+        a = tr["spans"]["transit"][0]
+        sel = tr["t"] >= a - 1.0
+        d = np.hypot(tr["x"] - goal[0], tr["y"] - goal[1])
+        ax[0, 1].plot(tr["t"][sel] - a, d[sel], style, lw=1.2, label=label)
+        a = tr["spans"]["descend"][0]
+        sel = tr["t"] >= a - 2.0
+        ax[1, 0].plot(tr["t"][sel] - a, tr["z"][sel], style, lw=1.2, label=label)
+    ax[0, 0].set(xlabel="time since arming [s]", ylabel="height, world z [m]",
+                 title=f"{case}: climb and the whole landing")  # fmt: skip
+    ax[0, 1].set(xlabel="time since transit start [s]", ylabel="distance to the plane [m]",
+                 title="horizontal step (transit at cruise altitude)", xlim=(-1, 12))  # fmt: skip
+    ax[1, 0].set(xlabel="time since descent start [s]", ylabel="height, world z [m]",
+                 title="descent and touchdown", xlim=(-2, 25))  # fmt: skip
+    names, tp, ts = [], [], []
+    for c in doc["cases"]:
+        mp = c.get("px4", {}).get("metrics", {}).get("mission_s")
+        ms = c.get("sim", {}).get("metrics", {}).get("mission_s")
+        if mp is not None and ms is not None:
+            names.append(c["name"].replace("trial", "t"))
+            tp.append(mp)
+            ts.append(ms)
+    x = np.arange(len(names))
+    ax[1, 1].bar(x - 0.2, tp, 0.4, label="PX4 SITL")
+    ax[1, 1].bar(x + 0.2, ts, 0.4, label="in-process autopilot")
+    ax[1, 1].set_xticks(x, names, rotation=90, fontsize=7)
+    ax[1, 1].set(ylabel="first arming to last disarm [s]", title="mission time per case")
+    for a in ax.flat:
+        a.legend(fontsize=8)
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return png
+
+
+# ------------------------------------------------------------------------------ tables
+
+
+def _med(values: list) -> str:
+    v = [x for x in values if x is not None]
+    if not v:
+        return "-"
+    return f"{np.median(v):.2f} ({np.min(v):.2f}-{np.max(v):.2f})"
+
+
+def markdown_tables(doc: dict, cases: str = "trial") -> str:
+    """Markdown: success per slope bin and the metric medians (min-max) of the cases whose
+    name starts with ``cases``, PX4 against the in-process autopilot."""
+    sel = [c for c in doc["cases"] if c["name"].startswith(cases)]
+    agg = aggregate(sel)
+    lines = ["| slope [deg] | PX4 SITL ok/n | Wilson 95 % | in-process ok/n | Wilson 95 % |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    keys = list(agg["px4"]["by_slope_deg"]) + [
+        k for k in agg["sim"]["by_slope_deg"] if k not in agg["px4"]["by_slope_deg"]
+    ]
+    for k in [*keys, "all"]:
+        row = [k]
+        for side in ("px4", "sim"):
+            b = agg[side] if k == "all" else agg[side]["by_slope_deg"].get(k)
+            if b is None:
+                row += ["-", "-"]
+                continue
+            ok = b.get("ok", b.get("landed_or_rightly_refused"))
+            n = b.get("n", b.get("planes"))
+            lo, hi = b["wilson95"]
+            row += [f"{ok}/{n}", f"{lo:.2f}-{hi:.2f}"]
+        lines.append("| " + " | ".join(row) + " |")
+    metrics = [
+        ("climb 10-90 % rise [s]", ("climb", "rise_s")),
+        ("climb: arming to 90 % [s]", ("climb", "t90_s")),
+        ("climb overshoot [m]", ("climb", "overshoot_m")),
+        ("cruise height held [m]", ("climb", "to_m")),
+        ("transit 10-90 % rise [s]", ("transit", "rise_s")),
+        ("transit overshoot [m]", ("transit", "overshoot_m")),
+        ("transit settle into 5 % [s]", ("transit", "settle_s")),
+        ("transit cross-track max [m]", ("transit", "cross_track_max_m")),
+        ("descend phase [s]", ("descent", "duration_s")),
+        ("descend mean rate [m/s]", ("descent", "mean_rate_mps")),
+        ("impact speed, from the truth [m/s]", ("descent", "impact_speed_mps")),
+        ("mission: first arm to last disarm [s]", ("mission_s",)),
+    ]
+    lines += ["", "| metric (median, min-max) | PX4 SITL | in-process autopilot |", "|---|---|---|"]
+    for label, path in metrics:
+        row = [label]
+        for side in ("px4", "sim"):
+            vals = []
+            for c in sel:
+                m = c.get(side, {}).get("metrics", {})
+                v = m
+                for key in path:
+                    v = v.get(key) if isinstance(v, dict) else None
+                vals.append(v)
+            row.append(_med(vals))
+        lines.append("| " + " | ".join(row) + " |")
+    for label, key in (
+        ("touchdown speed, judge's first contact [m/s]", "touchdown_speed_mps"),
+        ("tilt at rest [deg]", "tilt_at_rest_deg"),
+        ("descent start to disarm [s]", "descent_time_s"),
+        ("estimated slope error [deg]", None),
+    ):
+        row = [label]
+        for side in ("px4", "sim"):
+            vals = []
+            for c in sel:
+                for pl, lnd in zip(c["planes"], c.get(side, {}).get("landings", []), strict=False):
+                    if key is None:
+                        e = lnd.get("est_slope_deg")
+                        vals.append(None if e is None else abs(e - pl["slope_deg"]))
+                    else:
+                        vals.append(lnd.get(key))
+            row.append(_med(vals))
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
 
 
 # ------------------------------------------------------------------------------ driver
@@ -256,7 +416,7 @@ def aggregate(cases: list[dict]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--px4-bin", required=True)
+    p.add_argument("--px4-bin", default=None)
     p.add_argument("--config", default=None)
     p.add_argument("--out", type=Path, default=Path("runs/bench_px4"))
     p.add_argument("--thesis", action="store_true", help="also the thesis world (seed 0)")
@@ -265,8 +425,39 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--slope-deg", default="0:25")
     p.add_argument("--wind-mps", type=float, default=2.0)
     p.add_argument("--plots", action="store_true", help="figures in every PX4 run folder")
+    p.add_argument(
+        "--figure",
+        default=None,
+        metavar="CASE:PNG",
+        help="only draw the comparison figure of CASE from OUT/results.json into PNG",
+    )
+    p.add_argument("--tables", default=None, metavar="PREFIX",
+                   help="only print the markdown tables of the cases named PREFIX*")  # fmt: skip
+    p.add_argument("--recompute", action="store_true",
+                   help="only recompute the metrics from the run folders")  # fmt: skip
     a = p.parse_args(argv)
+    if a.recompute:
+        path = a.out / "results.json"
+        doc = json.loads(path.read_text())
+        for c in doc["cases"]:
+            xy = tuple(c["planes"][0]["centre_m"][:2])
+            d = a.out / c["name"]
+            px4_summary = json.loads((d / "px4" / "summary.json").read_text())
+            c["px4"]["metrics"] = px4_case_metrics(d / "px4", px4_summary, xy)
+            c["sim"]["metrics"] = sim_case_metrics(d / "sim", xy)
+        doc["aggregate"] = aggregate(doc["cases"])
+        path.write_text(json.dumps(doc, indent=1) + "\n")
+        return 0
+    if a.tables is not None:
+        print(markdown_tables(json.loads((a.out / "results.json").read_text()), a.tables))
+        return 0
+    if a.figure:
+        case, png = a.figure.split(":", 1)
+        print(plot_comparison(a.out, case, Path(png)))
+        return 0
     a.out.mkdir(parents=True, exist_ok=True)
+    if not a.px4_bin:
+        p.error("--px4-bin is required to run the cases")
     cases: list[tuple[str, list[str]]] = []
     if a.thesis:
         cases.append(("thesis", ["--seed", "0"]))
