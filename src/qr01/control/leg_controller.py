@@ -39,7 +39,7 @@ from qr01.gear.linkage import (
     forward_scalar,
     inverse,
 )
-from qr01.geometry import wrap_pi
+from qr01.geometry import wrap_2pi, wrap_pi
 from qr01.perception.estimate import estimate_plane
 from qr01.perception.shadows import shadow_model
 from qr01.perception.zones import ZoneGeometry
@@ -57,6 +57,13 @@ def max_landing_slope_rad(cfg: VehicleConfig) -> float:
 def max_landing_slope_deg(cfg: VehicleConfig) -> float:
     """:func:`max_landing_slope_rad` in degrees, for reports and refusal checks."""
     return math.degrees(max_landing_slope_rad(cfg))
+
+
+def rest_height_m(cfg: VehicleConfig, servo_rad: float = 0.0) -> float:
+    """Height of the body origin above level ground with the pads resting on it (m)."""
+    _, _, _, left, right = forward_scalar(LinkageGeometry.from_gear(cfg.gear), servo_rad)
+    lowest = min(left[1], right[1])
+    return -(cfg.gear.servo_axis_body_m[2] + lowest) + cfg.gear.pad_radius_m
 
 
 def pad_distance(
@@ -176,7 +183,7 @@ class LegController:
         n_world = odom.rotation @ est.normal
         slope = math.acos(max(-1.0, min(1.0, float(n_world[2]))))
         downhill = math.atan2(float(n_world[1]), float(n_world[0]))
-        aspect = downhill % (2.0 * math.pi)
+        aspect = wrap_2pi(downhill)
         if est.distance_m > self.cfg.leg_control.useful_height_m:
             self._last_time = t
             return self._output(

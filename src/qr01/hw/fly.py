@@ -35,6 +35,7 @@ def fly(
     planes: Sequence[Any],
     *,
     seed: int = 0,
+    home_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     max_time_s: float = 1800.0,
     observers: Sequence[object] = (),
     clock: Clock = time.monotonic,
@@ -56,6 +57,9 @@ def fly(
         The targets, world ENU (known positions, as in the thesis).
     seed : int
         Recorded in the summary.
+    home_m : tuple of 3 floats
+        The floor point under the vehicle at the start, world ENU (m); the planes' positions
+        are relative to it, whatever the autopilot's local frame.
     max_time_s : float
         Wall-time limit (s).
     observers : sequence of RunObserver
@@ -67,7 +71,7 @@ def fly(
     RunResult
         Judged from the vehicle's belief; ``aborted`` says why the run ended early.
     """
-    node = LandingNode(cfg, targets_at(planes), link, servo)
+    node = LandingNode(cfg, targets_at(planes), link, servo, home_m)
     judge = LandingJudge(cfg, [p.centre_m for p in planes])
     series = SeriesRecorder()
     report = getattr(servo, "report", None)
@@ -78,7 +82,7 @@ def fly(
         while not node.done:
             t = clock() - t0
             if link.lost:
-                aborted = "link lost: no autopilot heartbeat"
+                aborted = getattr(link, "lost_reason", "link lost")
                 break
             if t > max_time_s:
                 aborted = f"mission took longer than {max_time_s:.0f} s"
@@ -90,6 +94,8 @@ def fly(
             sleep(max(0.0, nxt - (clock() - t0)))
     except KeyboardInterrupt:
         interrupted = True
+    if aborted is not None or interrupted:
+        _safe_legs(cfg, servo)
     t_end = clock() - t0
     landings = judge.outcomes(cfg, planes, node.mission.s.attempts)
     result = RunResult(
@@ -106,6 +112,13 @@ def fly(
     )
     notify(observers, "on_finish", result)
     return result
+
+
+def _safe_legs(cfg: VehicleConfig, servo: ServoSink) -> None:
+    """The gear's reaction when the run ends early (``mission.on_link_loss``): hold the last
+    servo command, or level the legs (servo 0) for whatever PX4's failsafe lands on."""
+    if cfg.mission.on_link_loss == "level":
+        servo.command(0.0)
 
 
 def _tick(
