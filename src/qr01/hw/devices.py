@@ -10,21 +10,23 @@ and :class:`~qr01.ports.ServoSink` (``command(servo_rad)``):
 - :class:`SimDevices`: both ports talking to ``qr01 sim serve`` over the loopback transport.
 
 Loopback transport (documented in docs/onboard.md): UDP datagrams of one JSON object each on
-127.0.0.1, port ``DEVICES_PORT`` at the server. The client sends ``{"servo_rad": x, ...}``
-(also its first message, so the server learns its address) and ``{"attempts": [...]}``, the
-mission's record of each target (outcome, reason, estimates in rad); the server sends
+127.0.0.1, authenticated with :mod:`qr01.hw.device_link` (the server writes a per-session key
+only this user can read), port ``DEVICES_PORT`` at the server. The client sends
+``{"servo_rad": x}`` (also its first message, so the server learns its address) and
+``{"attempts": [...]}``, the mission's record of each target (outcome, reason, estimates in
+rad); the server sends
 ``{"tof": {"distance_mm": [...64], "target_status": [...64], "timestamp_s": t}}``.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import socket
 import time
 from typing import Any
 
 from qr01.config import ServoConfig, ToFConfig
+from qr01.hw.device_link import DeviceChannel, DeviceKeyError, read_session_key
 from qr01.ports import ToFFrame
 
 DEVICES_PORT = 14600
@@ -168,16 +170,28 @@ class PwmServo:
 class SimDevices:
     """ToF source and servo sink of ``qr01 sim serve``, over the loopback transport."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = DEVICES_PORT, n_zones: int = 64):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = DEVICES_PORT,
+        n_zones: int = 64,
+        key_timeout_s: float = 5.0,
+    ):
+        try:
+            key = read_session_key(port, key_timeout_s)
+        except DeviceKeyError as err:
+            raise HardwareError(str(err)) from None
+        self.channel = DeviceChannel(key)
         self.addr = (host, port)
         self.n_zones = n_zones
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))  # loopback only
         self.sock.setblocking(False)
         self._send({"hello": True})
 
     def _send(self, obj: dict[str, Any]) -> None:
         try:
-            self.sock.sendto(json.dumps(obj).encode(), self.addr)
+            self.sock.sendto(self.channel.seal(obj), self.addr)
         except OSError:
             pass  # the server is not up yet or gone: the MAVLink link reports that
 
@@ -189,10 +203,7 @@ class SimDevices:
                 data, _ = self.sock.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, OSError):
                 break
-            try:
-                msg = json.loads(data)
-            except (ValueError, RecursionError):  # malformed or absurdly nested: ignored
-                continue
+            msg = self.channel.open(data)  # None: not from the simulator, dropped
             if isinstance(msg, dict) and isinstance(msg.get("tof"), dict):
                 latest = msg["tof"]
         if latest is None:

@@ -2,7 +2,9 @@
 the mission's record in. Used by ``qr01 sim serve`` and by the PX4 SITL bridge, so that
 ``qr01 fly --devices sim`` meets the same devices behind either.
 
-Transport (docs/onboard.md): UDP datagrams of one JSON object each on 127.0.0.1. The client
+Transport (docs/onboard.md): UDP datagrams on 127.0.0.1, each one JSON object authenticated by
+:mod:`qr01.hw.device_link` (HMAC under a per-session key this server writes for the client;
+anything else is dropped and counted). The client
 (:class:`qr01.hw.devices.SimDevices`) sends ``{"servo_rad": x}`` (its first datagram teaches
 the server its address) and ``{"attempts": [...]}``, the mission's record per target; the
 server sends ``{"tof": {"distance_mm": [...], "target_status": [...], "timestamp_s": t}}``.
@@ -10,10 +12,11 @@ server sends ``{"tof": {"distance_mm": [...], "target_status": [...], "timestamp
 
 from __future__ import annotations
 
-import json
 import socket
+import sys
 from typing import Any
 
+from qr01.hw.device_link import DeviceChannel, key_path, new_session_key
 from qr01.hw.devices import MAX_DATAGRAM
 from qr01.ports import ToFFrame
 
@@ -37,6 +40,7 @@ class DeviceServer:
         self.sock.bind(("127.0.0.1", port))
         self.sock.setblocking(False)
         self.port: int = self.sock.getsockname()[1]
+        self.channel = DeviceChannel(new_session_key(self.port))
         self.client: tuple[str, int] | None = None
         self.attempts: list[dict[str, Any] | None] = [None] * n_planes
         self.servo_commands = 0
@@ -49,13 +53,11 @@ class DeviceServer:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, OSError):
                 return
-            self.client = addr
-            try:
-                msg = json.loads(data)
-            except (ValueError, RecursionError):  # malformed or absurdly nested: ignored
-                continue
+            msg = self.channel.open(data)
             if not isinstance(msg, dict):
+                self._warn_once(addr)
                 continue
+            self.client = addr  # only an authenticated client is answered
             if isinstance(msg.get("servo_rad"), int | float):
                 self.sim.command(float(msg["servo_rad"]))
                 self.servo_commands += 1
@@ -75,11 +77,25 @@ class DeviceServer:
         f = frame if frame is not None else self.sim.read_tof()
         payload = {"tof": f.to_json_dict()}  # standard JSON: no target is null
         try:
-            self.sock.sendto(json.dumps(payload).encode(), self.client)
+            self.sock.sendto(self.channel.seal(payload), self.client)
             self.frames_sent += 1
         except OSError:
             pass  # the client is gone: the MAVLink side notices
 
+    @property
+    def rejected(self) -> int:
+        """Datagrams dropped: not authentic, malformed, or replayed."""
+        return self.channel.rejected
+
+    def _warn_once(self, addr: tuple[str, int]) -> None:
+        if self.channel.rejected == 1:
+            print(
+                f"qr01: dropped a device datagram from {addr[0]}:{addr[1]} (not authentic); "
+                "further ones are counted",
+                file=sys.stderr,
+            )
+
     def close(self) -> None:
-        """Close the socket."""
+        """Close the socket and remove the session key."""
         self.sock.close()
+        key_path(self.port).unlink(missing_ok=True)
