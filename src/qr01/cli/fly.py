@@ -76,7 +76,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         out = prepare_run_folder(args.out or default_run_folder("fly-"))
     except RunFolderError as err:
         return error(str(err))
-    link = MavlinkVehicle(args.connect)
+    link = MavlinkVehicle(args.connect, telemetry_timeout_s=cfg.mission.link_loss_timeout_s)
     try:
         link.wait_for_autopilot(args.connect_timeout_s)
         console.print(f"PX4 found on {args.connect}; flying {len(planes)} target(s)")

@@ -363,6 +363,14 @@ class MissionConfig(_Section):
         description="The touchdown descent is this much faster than the least that PX4's land "
         "detector accepts as a commanded descent (1.1 x LNDMC_Z_VEL_MAX).",
     )
+    link_loss_timeout_s: float = Field(
+        0.8,
+        gt=0.05,
+        le=30.0,
+        description="No autopilot telemetry for this long is a lost link (qr01 fly); PX4 "
+        "streams its position at 30-50 Hz. qr01 sim px4 allows more: in lockstep the whole "
+        "simulation may stall on a loaded machine.",
+    )
     on_link_loss: Literal["hold", "level"] = Field(
         "level",
         description="What the gear does when qr01 fly loses the autopilot: hold the last "

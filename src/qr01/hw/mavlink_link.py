@@ -146,6 +146,7 @@ class MavlinkVehicle:
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
         self.telemetry_timeout_s = telemetry_timeout_s
         self.error: str | None = None  # a thread that died, and why
+        self._lost_reason: str | None = None
         self.state = _State()
         self._lock = threading.Lock()
         self._acks: dict[int, list[tuple[float, int]]] = {}  # command -> [(received, result)]
@@ -303,22 +304,30 @@ class MavlinkVehicle:
     @property
     def lost(self) -> bool:
         """True once the autopilot's heartbeats stopped for ``heartbeat_timeout_s``, its
-        position stream for ``telemetry_timeout_s``, or a link thread died."""
-        now, s = time.monotonic(), self.state
-        stale = s.last_telemetry is not None and now - s.last_telemetry > self.telemetry_timeout_s
-        return self.error is not None or stale or now - s.last_heartbeat > self.heartbeat_timeout_s
+        position stream for ``telemetry_timeout_s``, or a link thread died (latched, with the
+        reason in :attr:`lost_reason`)."""
+        if self._lost_reason is not None:
+            return True
+        why = self._why_lost()
+        if why is not None and self.state.last_heartbeat > -math.inf:
+            self._lost_reason = why  # it was alive and is gone: that stays so
+        return why is not None
 
     @property
-    def lost_reason(self) -> str:
-        """Why :attr:`lost` is True (for the run's summary)."""
-        s = self.state
+    def lost_reason(self) -> str | None:
+        """Why the link was declared lost, as it was at that moment (None while it is not)."""
+        return self._lost_reason
+
+    def _why_lost(self) -> str | None:
+        now, s = time.monotonic(), self.state
         if self.error is not None:
             return f"link lost: {self.error}"
-        if s.last_telemetry is not None and (
-            time.monotonic() - s.last_telemetry > self.telemetry_timeout_s
-        ):
-            return f"link lost: no autopilot telemetry for {self.telemetry_timeout_s:.1f} s"
-        return "link lost: no autopilot heartbeat"
+        if s.last_telemetry is not None and now - s.last_telemetry > self.telemetry_timeout_s:
+            gap = now - s.last_telemetry
+            return f"link lost: no autopilot telemetry for {gap:.2f} s"
+        if now - s.last_heartbeat > self.heartbeat_timeout_s:
+            return "link lost: no autopilot heartbeat"
+        return None
 
     @property
     def armed(self) -> bool:

@@ -443,7 +443,9 @@ class MissionThread(threading.Thread):
             if self.cancel.wait(0.1):
                 return
         self.waited_ready = self.ready()
-        link = MavlinkVehicle(self.url)
+        # lockstep: PX4 and the simulation stall together on a loaded machine
+        timeout = max(3.0, self.cfg.mission.link_loss_timeout_s)
+        link = MavlinkVehicle(self.url, telemetry_timeout_s=timeout)
         devices = SimDevices(port=self.devices_port, n_zones=self.cfg.tof.zones_per_side**2)
         try:
             deadline = time.monotonic() + self.connect_timeout_s
