@@ -404,3 +404,26 @@ def test_many_peers_on_the_udpin_port_neither_crash_nor_get_the_setpoints(px4):
     finally:
         for s in others:
             s.close()
+
+
+def test_nobody_else_can_bind_the_udpin_port(px4):
+    # a second socket with SO_REUSEADDR on 14540 took 60 % of the telemetry
+    import socket
+
+    _, link, port = px4
+    thief = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    thief.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        with pytest.raises(OSError):
+            thief.bind(("127.0.0.1", port))
+    finally:
+        thief.close()
+
+
+def test_a_udpout_link_listens_on_loopback_only():
+    port = free_udp_port()
+    link = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        assert link.conn.port.getsockname()[0] == "127.0.0.1"
+    finally:
+        link.close()

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -46,6 +47,24 @@ SERVE_URL = f"udpout:127.0.0.1:{SITL_OFFBOARD_PORT}"
 FLY_URL = f"udpin:127.0.0.1:{SITL_OFFBOARD_PORT}"
 COMPANION_SYSID = 1
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+
+
+def exclusive_loopback(conn: Any) -> None:
+    """Make a pymavlink UDP connection's socket this process's alone, on loopback.
+
+    pymavlink sets SO_REUSEADDR on a ``udpin`` socket, so a second process could bind the same
+    port and take a share of the autopilot's telemetry (seen: 60 %); clearing the flag after
+    the bind refuses it. A ``udpout`` socket is bound to 127.0.0.1 before its first send, so
+    it does not listen on every interface.
+    """
+    sock = getattr(conn, "port", None)
+    if not isinstance(sock, socket.socket) or sock.type != socket.SOCK_DGRAM:
+        return  # a serial port or TCP: nothing to do
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+    if getattr(conn, "udp_server", False):
+        return
+    if sock.getsockname()[1] == 0:  # not bound yet: the first send would bind 0.0.0.0
+        sock.bind(("127.0.0.1", 0))
 
 
 class LinkError(RuntimeError):
@@ -143,6 +162,7 @@ class MavlinkVehicle:
         self.conn = mavutil.mavlink_connection(
             url, source_system=COMPANION_SYSID, source_component=COMPANION_COMPID
         )
+        exclusive_loopback(self.conn)
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
         self.telemetry_timeout_s = telemetry_timeout_s
         self.error: str | None = None  # a thread that died, and why
