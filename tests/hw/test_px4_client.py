@@ -410,7 +410,7 @@ def test_nobody_else_can_bind_the_udpin_port(px4):
     # a second socket with SO_REUSEADDR on 14540 took 60 % of the telemetry
     import socket
 
-    _, link, port = px4
+    _, _, port = px4
     thief = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     thief.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
