@@ -94,8 +94,12 @@ def fly(
             sleep(max(0.0, nxt - (clock() - t0)))
     except KeyboardInterrupt:
         interrupted = True
+    events = []
     if aborted is not None or interrupted:
-        _safe_legs(cfg, servo)
+        events.append(
+            {"t_s": clock() - t0, "unix_s": time.time(), "what": aborted or "interrupted"}
+        )
+        events.append(_safe_legs(cfg, servo, clock() - t0))
     t_end = clock() - t0
     landings = judge.outcomes(cfg, planes, node.mission.s.attempts)
     result = RunResult(
@@ -109,16 +113,18 @@ def fly(
         interrupted,
         source="fly",
         aborted=aborted,
+        events=events,
     )
     notify(observers, "on_finish", result)
     return result
 
 
-def _safe_legs(cfg: VehicleConfig, servo: ServoSink) -> None:
+def _safe_legs(cfg: VehicleConfig, servo: ServoSink, t: float) -> dict[str, Any]:
     """The gear's reaction when the run ends early (``mission.on_link_loss``): hold the last
     servo command, or level the legs (servo 0) for whatever PX4's failsafe lands on."""
     if cfg.mission.on_link_loss == "level":
         servo.command(0.0)
+    return {"t_s": t, "unix_s": time.time(), "what": f"legs: {cfg.mission.on_link_loss}"}
 
 
 def _tick(

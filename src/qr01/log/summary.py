@@ -304,6 +304,7 @@ def build_summary(
     time_split_s: dict[str, float] | None = None,
     interrupted: bool = False,
     aborted: str | None = None,
+    events: Sequence[dict[str, Any]] = (),
 ) -> dict[str, Any]:
     """The ``summary.json`` / ``--json`` object of every run.
 
@@ -323,6 +324,9 @@ def build_summary(
         Stopped by a signal before the mission ended.
     aborted : str or None
         Why the run ended early (a lost link, a time limit), None if it ran to the end.
+    events : sequence of dict
+        What happened to the run itself, in order: ``t_s`` (the run's clock), ``unix_s``
+        (wall clock) and ``what`` (e.g. the link loss and the gear's reaction).
     """
     rtf = sim_time_s / wall_time_s if wall_time_s > 0 else None
     return {
@@ -337,6 +341,7 @@ def build_summary(
         "time_split_s": time_split_s or {},
         "interrupted": interrupted,
         "aborted": aborted,
+        "events": list(events),
     }
 
 
@@ -354,6 +359,7 @@ class RunResult:
     interrupted: bool = False
     source: str = "simulate"
     aborted: str | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def real_time_factor(self) -> float:
@@ -377,4 +383,5 @@ class RunResult:
             time_split_s=self.time_split_s,
             interrupted=self.interrupted,
             aborted=self.aborted,
+            events=self.events,
         )
