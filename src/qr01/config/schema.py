@@ -32,11 +32,15 @@ class _Section(BaseModel):
         """No true/false where a number belongs (``leg_m = true`` is not a 1 m leg) and no
         NaN or infinity anywhere: one NaN in a position hangs the simulation."""
         ann = cls.model_fields[info.field_name].annotation if info.field_name else None
+        # a point on the vehicle is within a metre of its centre (a QAV250 is 25 cm across)
+        limit = 1.0 if (info.field_name or "").endswith("_body_m") else None
         for x in _numbers_in(v):
             if isinstance(x, bool) and ann is not bool:
                 raise ValueError(f"must be a number, not {str(x).lower()}")
             if isinstance(x, float) and not math.isfinite(x):
                 raise ValueError(f"must be a finite number, got {x}")
+            if limit is not None and isinstance(x, int | float) and abs(x) > limit:
+                raise ValueError(f"every component must be within {limit} m, got {list(v)}")
         return v
 
 
