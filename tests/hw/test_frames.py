@@ -64,3 +64,18 @@ def test_round_trip(q):
     yaw = math.atan2(q[1], q[0])
     diff = yaw_ned_to_enu(yaw_enu_to_ned(yaw)) - yaw
     assert abs((diff + math.pi) % (2 * math.pi) - math.pi) < 1e-9
+
+
+def test_a_nan_axis_stays_on_its_axis():
+    # a set-point with z = NaN (fly z on velocity) must not lose its x and y: with a matrix
+    # product 0 * NaN spread the NaN to all three, and PX4 lost the horizontal hold
+    from qr01.hw.frames import enu_to_ned, flu_to_frd, frd_to_flu, ned_to_enu
+
+    ned = enu_to_ned([1.0, 2.0, float("nan")])
+    assert ned[0] == 2.0 and ned[1] == 1.0 and np.isnan(ned[2])
+    enu = ned_to_enu([float("nan"), 1.0, 2.0])
+    assert enu[0] == 1.0 and np.isnan(enu[1]) and enu[2] == -2.0
+    assert np.isnan(frd_to_flu([0.0, float("nan"), 1.0])[1])
+    assert flu_to_frd([0.0, float("nan"), 1.0])[2] == -1.0
+    cols = ned_to_enu(np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]))  # (3, N) as well
+    np.testing.assert_array_equal(cols, [[3.0, 4.0], [1.0, 2.0], [-5.0, -6.0]])

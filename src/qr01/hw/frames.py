@@ -21,24 +21,33 @@ ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLU_FROM_FRD = np.diag([1.0, -1.0, -1.0])
 
 
+# The vector maps permute and negate components instead of multiplying by the matrices: a NaN
+# axis (a set-point that flies that axis on velocity) must stay on its own axis, and 0 * NaN
+# in a matrix product would spread it to all three.
+
+
 def ned_to_enu(v: ArrayLike) -> NDArray[np.float64]:
-    """Vector (position, velocity, acceleration), NED -> ENU, shape (3,)."""
-    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+    """Vector (position, velocity, acceleration), NED -> ENU, shape (3,); NaN stays put."""
+    n, e, d = np.asarray(v, dtype=float)
+    return np.array([e, n, -d])
 
 
 def enu_to_ned(v: ArrayLike) -> NDArray[np.float64]:
-    """Vector, ENU -> NED, shape (3,)."""
-    return ENU_FROM_NED @ np.asarray(v, dtype=float)
+    """Vector, ENU -> NED, shape (3,); NaN stays put."""
+    e, n, u = np.asarray(v, dtype=float)
+    return np.array([n, e, -u])
 
 
 def frd_to_flu(v: ArrayLike) -> NDArray[np.float64]:
     """Body vector (rates), FRD -> FLU, shape (3,)."""
-    return FLU_FROM_FRD @ np.asarray(v, dtype=float)
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([x, -y, -z])
 
 
 def flu_to_frd(v: ArrayLike) -> NDArray[np.float64]:
     """Body vector (rates, specific force, positions), FLU -> FRD, shape (3,)."""
-    return FLU_FROM_FRD @ np.asarray(v, dtype=float)  # the matrix is its own inverse
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([x, -y, -z])  # the same map: it is its own inverse
 
 
 def _quat(r: NDArray) -> NDArray:
