@@ -437,6 +437,20 @@ class ServeConfig(_Section):
     mode_change_acks: int = Field(
         2, ge=1, le=3, description="COMMAND_ACKs per DO_SET_MODE (PX4 sends two)."
     )
+    takeoff_alt_m: float = Field(
+        2.5, gt=0.0, le=100.0, description="MIS_TAKEOFF_ALT: NAV_TAKEOFF's height (m)."
+    )
+    client_lost_s: int = Field(
+        10,
+        ge=1,
+        le=300,
+        description="COM_DL_LOSS_T: no MAVLink from the client for this long (s) counts as "
+        "datalink lost; the session then ends once the vehicle is disarmed (NAV_DLL_ACT 0: the "
+        "vehicle itself does nothing; offboard loss already applied).",
+    )
+    battery_capacity_mah: float = Field(
+        1500.0, gt=0.0, le=20000.0, description="Simulated 3S pack (mAh; thesis 2.1.8: 3S)."
+    )
 
     @field_validator("local_origin_m")
     @classmethod

@@ -13,7 +13,16 @@ Semantics follow PX4 as far as QR01 uses them:
   least 1.1 x LNDMC_Z_VEL_MAX with no vertical motion (so a slower touchdown is never
   detected, as with PX4); it declares "landed" when vertical speed, horizontal speed and
   rotation rate are below their limits and the collective thrust is low, for ``land_time_s``;
-- ``land`` mode descends at a fixed rate and disarms once landed.
+- ``land`` mode descends at a fixed rate and disarms once landed; ``takeoff`` climbs to a
+  height above where it armed and then holds (PX4's AUTO.TAKEOFF, MIS_TAKEOFF_ALT);
+- armed on the ground outside offboard and takeoff, the rotors idle and the land detector
+  keeps saying landed (PX4 spins at idle until a take-off is commanded), so disarm works;
+- a set-point stream may carry positions/velocities (:meth:`Autopilot.send_setpoint`) or an
+  attitude and collective thrust (:meth:`Autopilot.send_attitude_target`), as PX4's offboard;
+- non-finite values never reach the cascade: a non-finite position axis is not controlled,
+  a non-finite velocity is no feed-forward, a non-finite yaw holds the heading (as PX4), and
+  a non-finite cascade output resets the controller rather than reaching the motors;
+- ``disarm(force=True)`` disarms anywhere (PX4's param2 = 21196: a kill).
 
 Frames: world ENU, body FLU.
 """
@@ -47,6 +56,54 @@ class Mode(StrEnum):
     HOLD = "hold"
     LAND = "land"
     RETURN = "return"
+    TAKEOFF = "takeoff"
+
+
+class LandedState(StrEnum):
+    """PX4's land detector states as MAVLink's MAV_LANDED_STATE reports them."""
+
+    ON_GROUND = "on_ground"
+    TAKEOFF = "takeoff"
+    IN_AIR = "in_air"
+    LANDING = "landing"
+
+
+#: Height error under which AUTO.TAKEOFF counts as done and switches to Hold (m).
+TAKEOFF_REACHED_M = 0.15
+
+
+def sanitize_setpoint(sp: PositionSetpoint) -> PositionSetpoint:
+    """A set-point the cascade can fly: non-finite entries mean "not controlled".
+
+    As PX4 treats a trajectory set-point's NaN entries: a non-finite position axis is flown on
+    its velocity (NaN), a non-finite velocity gives no feed-forward (0), and a non-finite yaw
+    is NaN, which the autopilot flies as "hold the heading". World ENU, m, m/s, rad.
+    """
+    pos = np.asarray(sp.position_m, dtype=float).copy()
+    vel = np.asarray(sp.velocity_mps, dtype=float).copy()
+    pos[~np.isfinite(pos)] = math.nan
+    vel[~np.isfinite(vel)] = 0.0
+    yaw = float(sp.yaw_rad) if math.isfinite(sp.yaw_rad) else math.nan
+    return PositionSetpoint(pos, yaw, vel)
+
+
+@dataclass(frozen=True)
+class AttitudeTarget:
+    """An offboard attitude set-point (SET_ATTITUDE_TARGET's role), world ENU / body FLU.
+
+    Attributes
+    ----------
+    quat_wxyz : tuple of 4 floats or None
+        World-from-body attitude; None: fly ``body_rate_radps`` only.
+    body_rate_radps : tuple of 3 floats
+        Body FLU rates (rad/s); NaN entries are not controlled (0 when the attitude is None).
+    thrust_frac : float
+        Collective thrust as a fraction of the maximum, [0, 1].
+    """
+
+    quat_wxyz: tuple[float, float, float, float] | None
+    body_rate_radps: tuple[float, float, float]
+    thrust_frac: float
 
 
 @dataclass
@@ -86,11 +143,75 @@ class Autopilot:
         self._landed_since: float | None = None
         self._collective = 0.0
         self._contact_s = 0.0
+        self._attitude: AttitudeTarget | None = None  # the stream is attitude, not position
+        self._yaw_rate = math.nan  # offboard yaw-rate set-point (rad/s), NaN: none
+        self._yaw_sp: float | None = None  # held or integrated heading (rad)
+        self._takeoff_z: float | None = None  # AUTO.TAKEOFF target height, world ENU (m)
 
     # ---------------------------------------------------------------- commands
-    def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED's role: a set-point of the offboard stream."""
-        self._setpoint, self._setpoint_time = sp, time_s
+    def send_setpoint(
+        self, sp: PositionSetpoint, time_s: float, yaw_rate_radps: float = math.nan
+    ) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED's role: a set-point of the offboard stream.
+
+        Non-finite entries are made "not controlled" (:func:`sanitize_setpoint`); a finite
+        ``yaw_rate_radps`` (rad/s, about world z up) turns the heading at that rate when the
+        yaw is NaN, as PX4's yawspeed set-point.
+        """
+        self._setpoint, self._setpoint_time = sanitize_setpoint(sp), time_s
+        self._attitude = None
+        self._yaw_rate = float(yaw_rate_radps) if math.isfinite(yaw_rate_radps) else math.nan
+
+    def send_attitude_target(self, target: AttitudeTarget, time_s: float) -> bool:
+        """SET_ATTITUDE_TARGET's role: an attitude (or rate) and thrust set-point of the stream.
+
+        Returns False (and keeps the previous set-point) if it carries anything non-finite
+        it would use.
+        """
+        rates = target.body_rate_radps
+        q_ok = target.quat_wxyz is None or (
+            all(math.isfinite(c) for c in target.quat_wxyz)
+            and abs(math.fsum(c * c for c in target.quat_wxyz) - 1.0) < 0.1
+        )
+        r_ok = target.quat_wxyz is not None or all(math.isfinite(c) for c in rates)
+        if not (q_ok and r_ok and math.isfinite(target.thrust_frac)):
+            self.events.rejected.append("attitude target: non-finite or not a unit quaternion")
+            return False
+        thrust = min(max(target.thrust_frac, 0.0), 1.0)
+        q = target.quat_wxyz
+        if q is not None:
+            n = math.sqrt(math.fsum(c * c for c in q))
+            q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        self._attitude = AttitudeTarget(q, rates, thrust)
+        self._setpoint_time = time_s
+        return True
+
+    def takeoff(self, altitude_m: float) -> bool:
+        """AUTO.TAKEOFF: climb ``altitude_m`` above where it armed, then hold; armed only."""
+        if not self.armed or not math.isfinite(altitude_m) or altitude_m <= 0.0:
+            self.events.rejected.append("takeoff: disarmed or bad altitude")
+            return False
+        self.mode = Mode.TAKEOFF
+        self._takeoff_z = altitude_m  # relative until the home is known
+        self._hold = None
+        return True
+
+    def hold(self) -> bool:
+        """AUTO.LOITER: hold where the vehicle is (on the ground: idle)."""
+        self.mode = Mode.HOLD
+        self._hold = None
+        return True
+
+    @property
+    def landed_state(self) -> LandedState:
+        """What PX4's EXTENDED_SYS_STATE.landed_state would say."""
+        if self.landed:
+            return LandedState.ON_GROUND
+        if self.mode == Mode.TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode == Mode.LAND:
+            return LandedState.LANDING
+        return LandedState.IN_AIR
 
     def _stream_alive(self, time_s: float) -> bool:
         return time_s - self._setpoint_time <= 1.0 / self.cfg.offboard_min_rate_hz
@@ -115,13 +236,14 @@ class Autopilot:
         self.armed = True
         return True
 
-    def disarm(self) -> bool:
-        """Disarm; refused in the air (PX4 needs force for that)."""
-        if not self.landed:
+    def disarm(self, force: bool = False) -> bool:
+        """Disarm; refused in the air unless ``force`` (PX4's 21196: the motors stop)."""
+        if not self.landed and not force:
             self.events.rejected.append("disarm: not landed")
             return False
         self.armed = False
         self.mode = Mode.MANUAL
+        self._attitude = None
         return True
 
     def land(self) -> None:
@@ -133,12 +255,21 @@ class Autopilot:
         if self.mode == Mode.OFFBOARD:
             fresh = t - self._setpoint_time <= self.cfg.offboard_loss_timeout_s
             if fresh and self._setpoint is not None:
-                return self._setpoint
+                return self._with_heading(self._setpoint, yaw)
             self.events.offboard_losses += 1  # COM_OF_LOSS_T failsafe: COM_OBL_RC_ACT
             self.mode = {"hold": Mode.HOLD, "land": Mode.LAND, "return": Mode.RETURN}[
                 self.cfg.offboard_loss_action
             ]
             self._hold = None
+            self._attitude = None
+        if self.mode == Mode.TAKEOFF:
+            hz = self._home[2] if self._home is not None else pos[2]
+            z = hz + (self._takeoff_z or self.cfg.return_altitude_m)
+            if self._hold is None:
+                self._hold = PositionSetpoint(np.array([pos[0], pos[1], z]), yaw)
+            if abs(pos[2] - z) < TAKEOFF_REACHED_M:
+                self.mode = Mode.HOLD  # PX4: AUTO.TAKEOFF ends in AUTO.LOITER there
+            return self._hold
         if self.mode == Mode.RETURN:
             sp = self._return_setpoint(pos, yaw)
             if sp is not None:
@@ -151,6 +282,19 @@ class Autopilot:
         if self._hold is None:
             self._hold = PositionSetpoint(np.array(pos), yaw)
         return self._hold
+
+    def _with_heading(self, sp: PositionSetpoint, yaw: float) -> PositionSetpoint:
+        """A NaN yaw holds the heading (or turns it at the yaw-rate set-point), as PX4."""
+        if not math.isnan(sp.yaw_rad):
+            self._yaw_sp = None
+            return sp
+        if self._yaw_sp is None:
+            self._yaw_sp = yaw
+        if math.isfinite(self._yaw_rate):
+            # integrate, but never lead the vehicle by more than 0.5 rad (no wind-up)
+            ahead = math.remainder(self._yaw_sp + self._yaw_rate * self.dt - yaw, math.tau)
+            self._yaw_sp = yaw + min(max(ahead, -0.5), 0.5)
+        return PositionSetpoint(sp.position_m, self._yaw_sp, sp.velocity_mps)
 
     def _return_setpoint(self, pos: list[float], yaw: float) -> PositionSetpoint | None:
         """RTL: climb to the return altitude over here, fly home at it; None once home."""
@@ -207,6 +351,11 @@ class Autopilot:
         self, t: float, pos: list[float], vel: list[float], quat: list[float], rate: list[float]
     ) -> list[float]:
         """One control tick at ``control_hz``: rotor thrusts (N), zero when disarmed."""
+        if not all(math.isfinite(x) for x in (*pos, *vel, *quat, *rate)):
+            self.events.rejected.append("state: non-finite")
+            self.controller.reset()
+            self._collective = 0.0
+            return [0.0, 0.0, 0.0, 0.0]
         self._detect_landing(vel, rate, t)
         if not self.armed:
             self._collective = 0.0
@@ -214,9 +363,18 @@ class Autopilot:
         if self.mode == Mode.LAND and self.landed:
             self.disarm()
             return [0.0, 0.0, 0.0, 0.0]
+        if self.landed and self.mode in (Mode.MANUAL, Mode.HOLD, Mode.RETURN):
+            # armed on the ground, nothing asks to climb: idle, as PX4 before a take-off
+            self.controller.reset()
+            self._collective = 0.0
+            self._hold = None
+            return [0.0, 0.0, 0.0, 0.0]
         yaw = yaw_of(quat)
         if self._home is None:
             self._home = (pos[0], pos[1], pos[2])
+        if self.mode == Mode.OFFBOARD and self._attitude is not None:
+            if t - self._setpoint_time <= self.cfg.offboard_loss_timeout_s:
+                return self._fly_attitude(self._attitude, quat, rate)
         sp = self._active_setpoint(pos, yaw, t)
         # on ground contact the collective ramps down, as PX4 does before "maybe landed"
         self._contact_s = self._contact_s + self.dt if self._ground_contact(sp, vel) else 0.0
@@ -225,9 +383,40 @@ class Autopilot:
         if ramp > 0.0:
             self.controller.freeze_integrators()
         thrust = self.controller.update(sp, pos, vel, quat, rate, self.dt)
+        if not all(math.isfinite(x) for x in thrust):  # never hand MuJoCo a NaN
+            self.events.rejected.append("cascade: non-finite output, reset")
+            self.controller.reset()
+            thrust = self.controller.update(
+                PositionSetpoint(np.array(pos), yaw), pos, vel, quat, rate, self.dt
+            )
+            if not all(math.isfinite(x) for x in thrust):
+                thrust = [0.25 * self.hover_n] * 4
         if ramp >= 1.0:
             # spooled down on the ground: idle the rotors, or the attitude loop's torque
             # would keep ~40 % of hover thrust and tip the vehicle on its pads
             thrust = [0.0, 0.0, 0.0, 0.0]
+        self._collective = sum(thrust)
+        return thrust
+
+    def _fly_attitude(
+        self, target: AttitudeTarget, quat: list[float], rate: list[float]
+    ) -> list[float]:
+        """Attitude (or rate) and collective straight to the attitude and rate loops."""
+        c = self.controller
+        if target.quat_wxyz is not None:
+            rate_sp = c.rate_setpoint(tuple(quat), target.quat_wxyz)  # type: ignore[arg-type]
+            rate_sp = tuple(  # type: ignore[assignment]
+                r if math.isnan(f) else f
+                for r, f in zip(rate_sp, target.body_rate_radps, strict=True)
+            )
+        else:
+            rate_sp = target.body_rate_radps
+        c.last_rate_sp = rate_sp  # type: ignore[assignment]
+        torque = c.torque_setpoint(rate_sp, tuple(rate), self.dt)  # type: ignore[arg-type]
+        collective = target.thrust_frac * 4 * c.air.max_thrust_n
+        thrust = c.allocate(collective, torque)
+        if not all(math.isfinite(x) for x in thrust):
+            c.reset()
+            thrust = [0.25 * collective] * 4
         self._collective = sum(thrust)
         return thrust

@@ -1,20 +1,30 @@
 """``qr01 sim serve``: the simulation behind a PX4-like MAVLink interface, in real time.
 
-What it answers, as PX4 does for what QR01 uses:
+A stand-in for PX4 SITL that third-party clients (MAVSDK, pymavlink scripts, MAVProxy) can fly,
+answering as PX4 main (v1.17-dev) does for what it implements and refusing the rest as PX4
+refuses an unknown request. docs/onboard.md has the table; in short:
 
-- HEARTBEAT at 1 Hz with MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, the armed flag and PX4's
-  custom mode (main mode in bits 16-23: OFFBOARD 6, AUTO 4 with LOITER 3 for the failsafe hold);
-- COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM and MAV_CMD_DO_SET_MODE, each with a COMMAND_ACK
-  (accepted or denied by the same :class:`~qr01.control.autopilot.Autopilot` the in-process
-  simulation uses: offboard needs a set-point stream, COM_OF_LOSS_T failsafe, no disarm in
-  the air);
-- SET_POSITION_TARGET_LOCAL_NED (NED converted to ENU in :mod:`qr01.hw.frames`);
-- LOCAL_POSITION_NED and ATTITUDE_QUATERNION at 50 Hz, EXTENDED_SYS_STATE at 5 Hz.
+- out: HEARTBEAT, LOCAL_POSITION_NED, ATTITUDE_QUATERNION, ATTITUDE, GLOBAL_POSITION_INT,
+  GPS_RAW_INT, HOME_POSITION, SYS_STATUS (health bits, pre-arm check), BATTERY_STATUS (a 3S
+  model, :mod:`qr01.sim.battery`), EXTENDED_SYS_STATE (PX4's landed states), each at a rate
+  SET_MESSAGE_INTERVAL can change; AUTOPILOT_VERSION on request;
+- commands (COMMAND_LONG and COMMAND_INT, each acked to the requester): arm/disarm (force with
+  param2 = 21196), DO_SET_MODE (custom mode: OFFBOARD, AUTO.LOITER, AUTO.TAKEOFF, AUTO.LAND,
+  AUTO.RTL), NAV_TAKEOFF (MIS_TAKEOFF_ALT), NAV_LAND, NAV_RETURN_TO_LAUNCH, REQUEST_MESSAGE,
+  REQUEST_AUTOPILOT_CAPABILITIES, GET_HOME_POSITION, SET_MESSAGE_INTERVAL; anything else
+  UNSUPPORTED; commands for another system or component are ignored (no ack), as PX4;
+- set-points: SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED and MAV_FRAME_BODY_NED (the
+  two frames PX4 main accepts; others get PX4's STATUSTEXT "coordinate frame N unsupported"),
+  SET_ATTITUDE_TARGET; non-finite values never reach the autopilot;
+- parameters (PARAM_REQUEST_LIST / READ / SET) from :mod:`qr01.sim.px4_params`;
+- missions and FTP are refused (MISSION_COUNT 0 / MISSION_ACK UNSUPPORTED, FTP NAK).
 
 The simulated ToF frames and the servo travel over the loopback transport of
-:mod:`qr01.hw.devices`. When the client stops sending heartbeats for ``client_timeout_s``
-(or on SIGINT/SIGTERM) the server judges every plane from the physics, writes
-``OUT/summary.json`` in the format of ``qr01 simulate``, and exits.
+:mod:`qr01.hw.devices`. The session ends on SIGINT/SIGTERM, at ``max_time_s``, or once the
+client has sent nothing for COM_DL_LOSS_T (``serve.client_lost_s``) and the vehicle is
+disarmed; until then the vehicle does what PX4 does (NAV_DLL_ACT 0: nothing; the offboard
+stream's loss triggers COM_OBL_RC_ACT). The server then judges every plane from the physics
+and returns the summary in the format of ``qr01 simulate``.
 """
 
 from __future__ import annotations
@@ -24,14 +34,25 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from qr01.config import VehicleConfig
-from qr01.control.autopilot import Autopilot, Mode
+from qr01.control.autopilot import AttitudeTarget, Autopilot, LandedState, Mode
+from qr01.control.flight import FlightGains
+from qr01.geometry import GRAVITY_MPS2
 from qr01.hw.devices import DEVICES_PORT
-from qr01.hw.frames import enu_to_ned, ned_to_enu, quat_enu_flu_to_ned_frd, yaw_ned_to_enu
+from qr01.hw.frames import (
+    enu_to_ned,
+    frd_to_flu,
+    ned_to_enu,
+    quat_enu_flu_to_ned_frd,
+    quat_ned_frd_to_enu_flu,
+    yaw_ned_to_enu,
+)
 from qr01.hw.mavlink_link import (
     PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD,
@@ -43,14 +64,42 @@ from qr01.hw.mavlink_link import (
 )
 from qr01.log.summary import build_summary
 from qr01.ports import PositionSetpoint
+from qr01.sim import px4_params
+from qr01.sim.battery import Battery
 from qr01.sim.device_server import DeviceServer
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
 
-TELEMETRY_HZ = 50.0
-SYS_STATE_HZ = 5.0
 PX4_SYSID, PX4_COMPID = 1, 1
+PX4_SUB_MODE_AUTO_TAKEOFF = 2
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4: a kill)
+FORCE_DISARM_MAGIC = 21196
+#: v1.17.0 as PX4 encodes it (major, minor, patch, type 0 = dev)
+FLIGHT_SW_VERSION = (1 << 24) | (17 << 16)
+EARTH_RADIUS_M = 6_371_000.0
+STATUSTEXT_EVERY_S = 1.0  # the same warning at most once per second (wall)
+
+#: default stream rates (Hz, simulated time); SET_MESSAGE_INTERVAL changes them
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0,
+    "LOCAL_POSITION_NED": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "ATTITUDE": 20.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "GPS_RAW_INT": 5.0,
+    "EXTENDED_SYS_STATE": 5.0,
+    "SYS_STATUS": 2.0,
+    "BATTERY_STATUS": 1.0,
+    "HOME_POSITION": 0.5,
+}
+#: served landed states (MAV_LANDED_STATE)
+_LANDED = {
+    LandedState.ON_GROUND: 1,
+    LandedState.IN_AIR: 2,
+    LandedState.TAKEOFF: 3,
+    LandedState.LANDING: 4,
+}
 
 
 def _mode_of(autopilot: Autopilot) -> int:
@@ -60,7 +109,42 @@ def _mode_of(autopilot: Autopilot) -> int:
         return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LAND)
     if autopilot.mode == Mode.RETURN:
         return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_RTL)
+    if autopilot.mode == Mode.TAKEOFF:
+        return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_TAKEOFF)
     return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
+
+
+def _convert_nan(convert: Callable[[ArrayLike], NDArray[np.float64]], v: ArrayLike) -> NDArray:
+    """Apply a frame change to a vector whose NaN entries mean "not controlled", keeping each
+    NaN on its own axis (a matrix product would spread it to every axis)."""
+    v = np.asarray(v, dtype=float)
+    nan = ~np.isfinite(v)
+    out = convert(np.where(nan, 0.0, v))
+    out[np.abs(convert(nan.astype(float))) > 0.5] = math.nan
+    return out
+
+
+def _euler_ned_frd(q: ArrayLike) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (rad, ZYX) of a world(NED)-from-body(FRD) quaternion (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class _GuardedServo:
+    """The simulator as the device server's servo sink: non-finite targets are dropped."""
+
+    def __init__(self, sim: Simulator):
+        self._sim = sim
+
+    def command(self, servo_rad: float) -> None:
+        if math.isfinite(servo_rad) and abs(servo_rad) < 10.0:
+            self._sim.command(servo_rad)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sim, name)
 
 
 class Px4SimServer:
@@ -76,8 +160,10 @@ class Px4SimServer:
         UDP port of the loopback transport (ToF frames out, servo commands in).
     speed : float
         Simulated seconds per wall second (1 = real time, as PX4 SITL in lockstep-off mode).
-    client_timeout_s : float
-        No client heartbeat for this long, after the first one, ends the session.
+    client_timeout_s : float, optional
+        No MAVLink from the client for this long (wall s) counts as the client gone (default:
+        ``cfg.serve.client_lost_s``, PX4's COM_DL_LOSS_T).
+    gear : str, optional
     """
 
     def __init__(
@@ -87,7 +173,7 @@ class Px4SimServer:
         url: str = SERVE_URL,
         devices_port: int = DEVICES_PORT,
         speed: float = 1.0,
-        client_timeout_s: float = 3.0,
+        client_timeout_s: float | None = None,
         gear: str | None = None,
     ):
         if not (0.1 <= speed <= 20.0):
@@ -100,22 +186,75 @@ class Px4SimServer:
         self.sim = Simulator(cfg, scenario, gear)  # type: ignore[arg-type]
         self.autopilot = Autopilot(cfg, airframe_of(self.sim))
         self.judge = PhysicsJudge(cfg, scenario)
+        self.battery = Battery(capacity_mah=cfg.serve.battery_capacity_mah)
         self.conn = mavutil.mavlink_connection(
             url, source_system=PX4_SYSID, source_component=PX4_COMPID
         )
-        self.devices = DeviceServer(self.sim, devices_port, len(scenario.planes))
+        self.conn.mav.robust_parsing = True  # bad bytes are BAD_DATA, never an exception
+        self.devices = DeviceServer(_GuardedServo(self.sim), devices_port, len(scenario.planes))
         self._origin = np.asarray(cfg.serve.local_origin_m, dtype=float)
+        self._home_world = np.asarray(self.sim.odometry().position_m, dtype=float)
         self._requester = (0, 0)
-        self.client_timeout_s = client_timeout_s
+        self.client_timeout_s = (
+            float(cfg.serve.client_lost_s) if client_timeout_s is None else client_timeout_s
+        )
         self.client_seen_wall: float | None = None
+        self.rates_hz = dict(DEFAULT_RATES_HZ)
+        self._next_t = dict.fromkeys(self.rates_hz, 0.0)
+        self._texts: dict[str, float] = {}
+        self.bad_messages = 0  # messages that could not be handled (never fatal)
         self._stop = False
         self._t0_wall = time.monotonic()
 
-    # ------------------------------------------------------------------ MAVLink in
-    def _ack(self, command: int, ok: bool) -> None:
-        result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
-        self._send_ack(command, result)
+    # ------------------------------------------------------------------ parameters
+    def apply_config(self, cfg: VehicleConfig) -> None:
+        """Use ``cfg`` from now on: the autopilot's rules, the cascade's gains and limits."""
+        self.cfg = cfg
+        self.autopilot.cfg = cfg.autopilot
+        self.autopilot.controller.gains = FlightGains.from_config(cfg.flight)
 
+    def _send_param(self, index: int) -> None:
+        p = px4_params.PARAMS[index]
+        kind = self.m.MAV_PARAM_TYPE_INT32 if p.type == "INT32" else self.m.MAV_PARAM_TYPE_REAL32
+        value = px4_params.encode(p, px4_params.get_value(self.cfg, p))
+        self.conn.mav.param_value_send(p.name.encode(), value, kind, len(px4_params.PARAMS), index)
+
+    def _param_error(self, name: str, error: int) -> None:
+        to = self._requester
+        self.conn.mav.param_error_send(to[0], to[1], name.encode()[:16], -1, error)
+
+    def _handle_param(self, msg: Any, kind: str) -> None:
+        if kind == "PARAM_REQUEST_LIST":
+            for i in range(len(px4_params.PARAMS)):
+                self._send_param(i)
+            return
+        name = msg.param_id.split("\x00")[0] if isinstance(msg.param_id, str) else ""
+        p = px4_params.BY_NAME.get(name)
+        if kind == "PARAM_REQUEST_READ":
+            idx = msg.param_index
+            if 0 <= idx < len(px4_params.PARAMS):
+                self._send_param(idx)
+            elif idx < 0 and p is not None:
+                self._send_param(px4_params.PARAMS.index(p))
+            else:
+                self._param_error(name, self.m.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+            return
+        # PARAM_SET: always answered with the value held, as PX4 does
+        if p is None:
+            self._param_error(name, self.m.MAV_PARAM_ERROR_DOES_NOT_EXIST)
+            return
+        want = self.m.MAV_PARAM_TYPE_INT32 if p.type == "INT32" else self.m.MAV_PARAM_TYPE_REAL32
+        if msg.param_type != want:
+            self._statustext(f"param type mismatch: {name}", self.m.MAV_SEVERITY_ERROR)
+        else:
+            new = px4_params.with_value(self.cfg, p, px4_params.decode(p, msg.param_value))
+            if new is None:
+                self._statustext(f"param {name}: value refused", self.m.MAV_SEVERITY_WARNING)
+            else:
+                self.apply_config(new)
+        self._send_param(px4_params.PARAMS.index(p))
+
+    # ------------------------------------------------------------------ MAVLink in
     def _send_ack(self, command: int, result: int, copies: int = 1) -> None:
         """COMMAND_ACK addressed to the requester, as PX4 does (``copies``: PX4 acks a mode
         change twice)."""
@@ -123,48 +262,287 @@ class Px4SimServer:
         for _ in range(copies):
             self.conn.mav.command_ack_send(command, result, 0, 0, to[0], to[1])
 
-    def _handle(self, msg: Any) -> None:
-        kind, t = msg.get_type(), self.sim.time_s
-        if kind == "HEARTBEAT":
-            self.client_seen_wall = time.monotonic()
-        elif kind == "COMMAND_LONG":
-            self._requester = (msg.get_srcSystem(), msg.get_srcComponent())
-            if msg.command == self.m.MAV_CMD_COMPONENT_ARM_DISARM:
-                ok = self.autopilot.arm() if msg.param1 > 0.5 else self.autopilot.disarm()
-                self._ack(msg.command, ok)
-            elif msg.command == self.m.MAV_CMD_DO_SET_MODE:
-                main = int(msg.param2) if math.isfinite(msg.param2) else -1
-                sub = int(msg.param3) if math.isfinite(msg.param3) else -1
-                if main == PX4_MAIN_MODE_OFFBOARD:
-                    ok = self.autopilot.set_offboard(t)
-                elif main == PX4_MAIN_MODE_AUTO and sub == PX4_SUB_MODE_AUTO_LAND:
-                    self.autopilot.land()
-                    ok = True
-                else:
-                    ok = False
-                result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
-                self._send_ack(msg.command, result, self.cfg.serve.mode_change_acks)
-            else:
-                self._send_ack(msg.command, self.m.MAV_RESULT_UNSUPPORTED)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            self.autopilot.send_setpoint(self._setpoint(msg), t)
+    def _statustext(self, text: str, severity: int) -> None:
+        """PX4's mavlink_log: a STATUSTEXT, the same one at most once per second."""
+        now = time.monotonic()
+        if now - self._texts.get(text, -math.inf) < STATUSTEXT_EVERY_S:
+            return
+        self._texts[text] = now
+        self.conn.mav.statustext_send(severity, text.encode()[:50])
 
-    def _setpoint(self, msg: Any) -> PositionSetpoint:
+    @staticmethod
+    def _for_us(msg: Any) -> bool:
+        """Addressed to this autopilot: system 1 or broadcast, component 1 or broadcast."""
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, PX4_SYSID) and tc in (0, PX4_COMPID)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA" or (msg.get_srcSystem() == PX4_SYSID and msg.get_srcComponent() == 1):
+            return
+        self.client_seen_wall = time.monotonic()  # any message: the client is there
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(msg):
+                return  # PX4 ignores commands for other systems: no ack
+            self._requester = (msg.get_srcSystem(), msg.get_srcComponent())
+            if kind == "COMMAND_LONG":
+                params = [msg.param1, msg.param2, msg.param3, msg.param4]
+                params += [msg.param5, msg.param6, msg.param7]
+            else:
+                params = [msg.param1, msg.param2, msg.param3, msg.param4]
+                params += [msg.x * 1e-7, msg.y * 1e-7, msg.z]
+            self._command(msg.command, [float(p) for p in params])
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if self._for_us(msg):
+                self._position_target(msg)
+        elif kind == "SET_ATTITUDE_TARGET":
+            if self._for_us(msg):
+                self._attitude_target(msg)
+        elif kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if msg.target_system == PX4_SYSID and msg.target_component in (0, PX4_COMPID):
+                self._requester = (msg.get_srcSystem(), msg.get_srcComponent())
+                self._handle_param(msg, kind)
+        elif kind == "MISSION_REQUEST_LIST" and self._for_us(msg):
+            # no mission stored: PX4 answers an empty list
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+            self.conn.mav.mission_count_send(*src, 0, getattr(msg, "mission_type", 0))
+        elif kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT"):
+            if self._for_us(msg):
+                src = (msg.get_srcSystem(), msg.get_srcComponent())
+                self.conn.mav.mission_ack_send(
+                    *src, self.m.MAV_MISSION_UNSUPPORTED, getattr(msg, "mission_type", 0)
+                )
+                self._statustext("missions are not supported", self.m.MAV_SEVERITY_WARNING)
+        elif kind == "FILE_TRANSFER_PROTOCOL" and msg.target_system in (0, PX4_SYSID):
+            self._ftp_nak(msg)
+        elif kind in ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE") and self._for_us(msg):
+            self._statustext("manual control not supported", self.m.MAV_SEVERITY_WARNING)
+
+    def _ftp_nak(self, msg: Any) -> None:
+        """FTP is not served (not announced in AUTOPILOT_VERSION): NAK every request."""
+        req = bytes(msg.payload)
+        if len(req) < 12:
+            return
+        seq = (int.from_bytes(req[0:2], "little") + 1) & 0xFFFF
+        nak = bytearray(251)
+        nak[0:2] = seq.to_bytes(2, "little")
+        nak[2], nak[3], nak[4], nak[5] = req[2], 129, 1, req[3]  # session, NAK, size, req op
+        nak[12] = 1  # error: Fail
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.conn.mav.file_transfer_protocol_send(0, src[0], src[1], list(nak))
+
+    def _command(self, command: int, p: list[float]) -> None:
+        m, ap = self.m, self.autopilot
+        ok = m.MAV_RESULT_ACCEPTED
+        denied = m.MAV_RESULT_DENIED
+        if command == m.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] > 0.5:
+                res = ok if ap.arm() else denied
+                if res == ok:
+                    self._home_world = np.asarray(self.sim.odometry().position_m, dtype=float)
+            else:
+                force = round(p[1]) == FORCE_DISARM_MAGIC if math.isfinite(p[1]) else False
+                res = ok if ap.disarm(force=force) else denied
+                if res == denied:
+                    self._statustext("Disarming denied: not landed", m.MAV_SEVERITY_CRITICAL)
+            self._send_ack(command, res)
+        elif command == m.MAV_CMD_DO_SET_MODE:
+            res = ok if self._set_mode(p) else denied
+            self._send_ack(command, res, self.cfg.serve.mode_change_acks)
+        elif command == m.MAV_CMD_NAV_TAKEOFF:
+            # param7: altitude AMSL (m); NaN: MIS_TAKEOFF_ALT above home, as PX4
+            rel = self.cfg.serve.takeoff_alt_m
+            if math.isfinite(p[6]):
+                rel = p[6] - (self.cfg.px4.home_alt_m + float(self._home_world[2]))
+            self._send_ack(command, ok if ap.takeoff(rel) else denied)
+        elif command == m.MAV_CMD_NAV_LAND:
+            ap.land()
+            self._send_ack(command, ok)
+        elif command == m.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            res = ok if ap.armed else denied
+            if ap.armed:
+                ap.mode = Mode.RETURN
+            self._send_ack(command, res)
+        elif command in (
+            m.MAV_CMD_REQUEST_MESSAGE,
+            m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+            m.MAV_CMD_GET_HOME_POSITION,
+        ):
+            msg_id = {
+                m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: m.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                m.MAV_CMD_GET_HOME_POSITION: m.MAVLINK_MSG_ID_HOME_POSITION,
+            }.get(command, round(p[0]) if math.isfinite(p[0]) else -1)
+            self._send_ack(
+                command, ok if self._send_requested(msg_id) else m.MAV_RESULT_UNSUPPORTED
+            )
+        elif command == m.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._send_ack(command, ok if self._set_interval(p[0], p[1]) else m.MAV_RESULT_FAILED)
+        else:
+            self._send_ack(command, m.MAV_RESULT_UNSUPPORTED)
+
+    def _set_mode(self, p: list[float]) -> bool:
+        """MAV_CMD_DO_SET_MODE: only with the custom-mode flag in param1, as PX4 needs."""
+        ap, t = self.autopilot, self.sim.time_s
+        if not all(math.isfinite(v) for v in p[:3]):
+            return False
+        if not int(p[0]) & self.m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return False
+        main, sub = int(p[1]), int(p[2])
+        if main == PX4_MAIN_MODE_OFFBOARD:
+            return ap.set_offboard(t)
+        if main != PX4_MAIN_MODE_AUTO:
+            return False
+        if sub == PX4_SUB_MODE_AUTO_LOITER:
+            return ap.hold()
+        if sub == PX4_SUB_MODE_AUTO_LAND:
+            ap.land()
+            return True
+        if sub == PX4_SUB_MODE_AUTO_TAKEOFF:
+            return ap.takeoff(self.cfg.serve.takeoff_alt_m)
+        if sub == PX4_SUB_MODE_AUTO_RTL and ap.armed:
+            ap.mode = Mode.RETURN
+            return True
+        return False
+
+    def _send_requested(self, msg_id: int) -> bool:
+        m = self.m
+        senders: dict[int, Callable[[], None]] = {
+            m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._send_autopilot_version,
+            m.MAVLINK_MSG_ID_HOME_POSITION: self._send_home,
+        }
+        for name in self.rates_hz:
+            senders.setdefault(getattr(m, f"MAVLINK_MSG_ID_{name}"), self._sender(name))
+        send = senders.get(msg_id)
+        if send is None:
+            return False
+        send()
+        return True
+
+    def _set_interval(self, msg_id: float, interval_us: float) -> bool:
+        """SET_MESSAGE_INTERVAL: -1 stops a stream, 0 restores its default; ours only."""
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+            return False
+        names = {getattr(self.m, f"MAVLINK_MSG_ID_{n}"): n for n in DEFAULT_RATES_HZ}
+        name = names.get(round(msg_id))
+        if name is None:
+            return False
+        if interval_us < 0:
+            self.rates_hz[name] = 0.0
+        elif interval_us == 0:
+            self.rates_hz[name] = DEFAULT_RATES_HZ[name]
+        else:
+            self.rates_hz[name] = min(1e6 / interval_us, self.cfg.autopilot.control_hz)
+        self._next_t[name] = self.sim.time_s
+        return True
+
+    def _position_target(self, msg: Any) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED as PX4's mavlink_receiver reads it."""
+        m, mask = self.m, msg.type_mask
+        if msg.coordinate_frame not in (m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_NED):
+            self._statustext(
+                f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {msg.coordinate_frame} "
+                "unsupported",
+                m.MAV_SEVERITY_CRITICAL,
+            )
+            return
+
+        def pick(bits: tuple[int, int, int], vals: tuple[float, float, float]) -> NDArray:
+            return np.array(
+                [math.nan if mask & b else v for b, v in zip(bits, vals, strict=True)], float
+            )
+
+        pos = pick((1, 2, 4), (msg.x, msg.y, msg.z))
+        vel = pick((8, 16, 32), (msg.vx, msg.vy, msg.vz))
+        acc = pick((64, 128, 256), (msg.afx, msg.afy, msg.afz))
+        for v in (pos, vel, acc):
+            v[~np.isfinite(v)] = math.nan  # Inf is no more usable than NaN
+        if msg.coordinate_frame == m.MAV_FRAME_BODY_NED:
+            # PX4: velocity rotated by the heading only; position not used
+            if mask & (8 | 16 | 32):
+                vel[:] = math.nan
+            else:
+                yaw = _euler_ned_frd(quat_enu_flu_to_ned_frd(self.sim.odometry().quat_wxyz))[2]
+                c, s = math.cos(yaw), math.sin(yaw)
+                vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
+            pos[:] = math.nan
+        if np.isfinite(acc).any() and mask & 512:
+            self._statustext(
+                "SET_POSITION_TARGET_LOCAL_NED force not supported", m.MAV_SEVERITY_CRITICAL
+            )
+            return
+        if not (np.isfinite(pos).any() or np.isfinite(vel).any()):
+            text = "SET_POSITION_TARGET_LOCAL_NED invalid"
+            if np.isfinite(acc).any():
+                text = "acceleration set-points not supported"
+            self._statustext(text, m.MAV_SEVERITY_CRITICAL)
+            return
+        yaw_ned = math.nan if mask & 1024 else float(msg.yaw)
+        yaw = yaw_ned_to_enu(yaw_ned) if math.isfinite(yaw_ned) else math.nan
+        rate = math.nan if mask & 2048 else float(msg.yaw_rate)
+        yaw_rate_enu = float(ned_to_enu([0.0, 0.0, rate])[2]) if math.isfinite(rate) else math.nan
+        world = _convert_nan(ned_to_enu, pos) + self._origin  # served local -> simulator world
+        vel_enu = _convert_nan(ned_to_enu, vel)
+        self.autopilot.send_setpoint(
+            PositionSetpoint(world, yaw, vel_enu), self.sim.time_s, yaw_rate_enu
+        )
+
+    def _attitude_target(self, msg: Any) -> None:
+        """SET_ATTITUDE_TARGET: attitude (NED/FRD) or body rates (FRD) and thrust [0, 1]."""
         mask = msg.type_mask
-        pos = [math.nan if mask & bit else v for bit, v in ((1, msg.x), (2, msg.y), (4, msg.z))]
-        vel = [0.0 if mask & bit else v for bit, v in ((8, msg.vx), (16, msg.vy), (32, msg.vz))]
-        yaw = 0.0 if mask & 1024 else yaw_ned_to_enu(msg.yaw)
-        world = ned_to_enu(pos) + self._origin  # served local frame -> the simulator's world
-        return PositionSetpoint(world, yaw, ned_to_enu(vel))
+        q = None
+        if not mask & 128:
+            q_ned = [float(c) for c in msg.q]
+            if not all(math.isfinite(c) for c in q_ned) or sum(c * c for c in q_ned) < 0.5:
+                self._statustext("SET_ATTITUDE_TARGET invalid", self.m.MAV_SEVERITY_CRITICAL)
+                return
+            q = tuple(float(c) for c in quat_ned_frd_to_enu_flu(q_ned))
+        raw = [
+            math.nan if mask & b else float(r)
+            for b, r in zip(
+                (1, 2, 4), (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), strict=True
+            )
+        ]
+        rates = tuple(float(r) for r in _convert_nan(frd_to_flu, raw))
+        if q is None and not all(math.isfinite(r) for r in rates):
+            rates = tuple(0.0 if math.isnan(r) else r for r in rates)
+        thrust = float(msg.thrust)
+        if mask & 64 or not math.isfinite(thrust):
+            air = self.autopilot.controller.air
+            thrust = air.mass_kg * GRAVITY_MPS2 / (4 * air.max_thrust_n)  # hover
+        target = AttitudeTarget(q, rates, thrust)  # type: ignore[arg-type]
+        if not self.autopilot.send_attitude_target(target, self.sim.time_s):
+            self._statustext("SET_ATTITUDE_TARGET invalid", self.m.MAV_SEVERITY_CRITICAL)
 
     def _poll_mavlink(self) -> None:
-        while True:
-            msg = self.conn.recv_match(blocking=False)
+        for _ in range(2000):  # bounded: a flood cannot stall the simulation
+            try:
+                msg = self.conn.recv_match(blocking=False)
+            except Exception:
+                self.bad_messages += 1
+                continue
             if msg is None:
                 return
-            self._handle(msg)
+            try:
+                self._handle(msg)
+            except Exception:
+                self.bad_messages += 1
 
     # ------------------------------------------------------------------ MAVLink out
+    def _sender(self, name: str) -> Callable[[], None]:
+        return {
+            "HEARTBEAT": self._send_heartbeat,
+            "LOCAL_POSITION_NED": self._send_local_position,
+            "ATTITUDE_QUATERNION": self._send_attitude_quaternion,
+            "ATTITUDE": self._send_attitude,
+            "GLOBAL_POSITION_INT": self._send_global_position,
+            "GPS_RAW_INT": self._send_gps_raw,
+            "EXTENDED_SYS_STATE": self._send_sys_state,
+            "SYS_STATUS": self._send_sys_status,
+            "BATTERY_STATUS": self._send_battery,
+            "HOME_POSITION": self._send_home,
+        }[name]
+
     def _send_heartbeat(self) -> None:
         base = self.m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.autopilot.armed:
@@ -178,15 +556,152 @@ class Px4SimServer:
             state,
         )
 
-    def _send_state(self) -> None:
+    def _send_autopilot_version(self) -> None:
+        m = self.m
+        caps = (
+            m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | m.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        )
+        self.conn.mav.autopilot_version_send(
+            caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5152303153494D
+        )
+
+    def _local(self) -> tuple[NDArray, NDArray]:
         o = self.sim.odometry()
-        ms = self._time_boot_ms()
-        p, v = enu_to_ned(o.position_m - self._origin), enu_to_ned(o.velocity_mps)
-        self.conn.mav.local_position_ned_send(ms, *(float(x) for x in p), *(float(x) for x in v))
+        return enu_to_ned(o.position_m - self._origin), enu_to_ned(o.velocity_mps)
+
+    def _send_local_position(self) -> None:
+        p, v = self._local()
+        self.conn.mav.local_position_ned_send(
+            self._time_boot_ms(), *(float(x) for x in p), *(float(x) for x in v)
+        )
+
+    def _send_attitude_quaternion(self) -> None:
+        o = self.sim.odometry()
         q = quat_enu_flu_to_ned_frd(o.quat_wxyz)
-        w = o.angular_velocity_radps
+        w = o.angular_velocity_radps  # FLU -> FRD: y and z change sign
         self.conn.mav.attitude_quaternion_send(
-            ms, *(float(x) for x in q), float(w[0]), -float(w[1]), -float(w[2])
+            self._time_boot_ms(), *(float(x) for x in q), float(w[0]), -float(w[1]), -float(w[2])
+        )
+
+    def _send_attitude(self) -> None:
+        o = self.sim.odometry()
+        roll, pitch, yaw = _euler_ned_frd(quat_enu_flu_to_ned_frd(o.quat_wxyz))
+        w = o.angular_velocity_radps
+        self.conn.mav.attitude_send(
+            self._time_boot_ms(), roll, pitch, yaw, float(w[0]), -float(w[1]), -float(w[2])
+        )
+
+    def _geodetic(self, world_enu: ArrayLike) -> tuple[int, int, int]:
+        """Latitude, longitude (1e-7 deg) and altitude AMSL (mm) of a world ENU point: world
+        (0, 0, 0) is at the config's home (``px4.home_*``), flat Earth around it."""
+        e, n, u = (float(c) for c in np.asarray(world_enu, dtype=float))
+        px4 = self.cfg.px4
+        lat = px4.home_lat_deg + math.degrees(n / EARTH_RADIUS_M)
+        lon = px4.home_lon_deg + math.degrees(
+            e / (EARTH_RADIUS_M * math.cos(math.radians(px4.home_lat_deg)))
+        )
+        return round(lat * 1e7), round(lon * 1e7), round((px4.home_alt_m + u) * 1000)
+
+    def _send_global_position(self) -> None:
+        o = self.sim.odometry()
+        lat, lon, alt = self._geodetic(o.position_m)
+        v = enu_to_ned(o.velocity_mps)
+        rel = round((o.position_m[2] - self._home_world[2]) * 1000)
+        yaw = _euler_ned_frd(quat_enu_flu_to_ned_frd(o.quat_wxyz))[2]
+        hdg = round(math.degrees(yaw) * 100) % 36000
+        self.conn.mav.global_position_int_send(
+            self._time_boot_ms(), lat, lon, alt, rel, *(round(float(c) * 100) for c in v), hdg
+        )
+
+    def _send_gps_raw(self) -> None:
+        o = self.sim.odometry()
+        lat, lon, alt = self._geodetic(o.position_m)
+        v = enu_to_ned(o.velocity_mps)
+        speed = math.hypot(float(v[0]), float(v[1]))
+        cog = round(math.degrees(math.atan2(float(v[1]), float(v[0]))) * 100) % 36000
+        self.conn.mav.gps_raw_int_send(
+            int(self._time_boot_ms() * 1000),
+            self.m.GPS_FIX_TYPE_3D_FIX,
+            lat,
+            lon,
+            alt,
+            70,
+            100,
+            round(speed * 100),
+            cog,
+            14,
+        )
+
+    def _send_home(self) -> None:
+        lat, lon, alt = self._geodetic(self._home_world)
+        p = enu_to_ned(self._home_world - self._origin)
+        self.conn.mav.home_position_send(
+            lat,
+            lon,
+            alt,
+            *(float(c) for c in p),
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(self._time_boot_ms() * 1000),
+        )
+
+    def _send_sys_status(self) -> None:
+        m, b = self.m, self.battery
+        sensors = (
+            m.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | m.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | m.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | m.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | m.MAV_SYS_STATUS_SENSOR_GPS
+            | m.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | m.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | m.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | m.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | m.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | m.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | m.MAV_SYS_STATUS_AHRS
+            | m.MAV_SYS_STATUS_SENSOR_BATTERY
+            | m.MAV_SYS_STATUS_PREARM_CHECK
+        )
+        health = sensors
+        if b.remaining < 0.1 or (not self.autopilot.landed and not self.autopilot.armed):
+            health &= ~m.MAV_SYS_STATUS_PREARM_CHECK  # not armable: empty, or not at rest
+        self.conn.mav.sys_status_send(
+            sensors,
+            sensors,
+            health,
+            100,
+            round(b.voltage_v * 1000),
+            round(b.current_a * 100),
+            round(b.remaining * 100),
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+
+    def _send_battery(self) -> None:
+        m, b = self.m, self.battery
+        cell = round(b.cell_voltage_v * 1000)
+        self.conn.mav.battery_status_send(
+            0,
+            m.MAV_BATTERY_FUNCTION_ALL,
+            m.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            [cell] * b.cells + [65535] * (10 - b.cells),
+            round(b.current_a * 100),
+            round(b.consumed_mah),
+            -1,
+            round(b.remaining * 100),
         )
 
     def _time_boot_ms(self) -> int:
@@ -194,17 +709,21 @@ class Px4SimServer:
         return int((self.cfg.serve.boot_time_s + self.sim.time_s) * 1000) & 0xFFFFFFFF
 
     def _send_sys_state(self) -> None:
-        landed = (
-            self.m.MAV_LANDED_STATE_ON_GROUND
-            if self.autopilot.landed
-            else self.m.MAV_LANDED_STATE_IN_AIR
-        )
+        landed = _LANDED[self.autopilot.landed_state]
         self.conn.mav.extended_sys_state_send(self.m.MAV_VTOL_STATE_UNDEFINED, landed)
 
-    # ------------------------------------------------------------------ loop
-    def _every(self, hz: float, dt: float) -> int:
-        return max(1, round(1.0 / hz / dt))
+    def _send_due(self) -> None:
+        t = self.sim.time_s
+        for name, hz in self.rates_hz.items():
+            if hz <= 0.0 or t + 1e-9 < self._next_t[name]:
+                continue
+            self._next_t[name] = max(self._next_t[name] + 1.0 / hz, t)
+            try:
+                self._sender(name)()
+            except OSError:
+                pass  # nobody listening yet (udpout before the client binds)
 
+    # ------------------------------------------------------------------ loop
     def run(self, max_time_s: float = 3600.0) -> dict[str, Any]:
         """Serve until the client leaves (or a signal, or ``max_time_s``); return the summary."""
         if threading.current_thread() is threading.main_thread():
@@ -213,30 +732,21 @@ class Px4SimServer:
         ctrl_dt = 1.0 / self.cfg.autopilot.control_hz
         nstep = max(1, round(ctrl_dt / self.sim.timestep_s))
         ctrl_dt = nstep * self.sim.timestep_s
-        rates = {
-            "hb": 1.0,
-            "state": TELEMETRY_HZ,
-            "sys": SYS_STATE_HZ,
-            "tof": self.cfg.tof.rate_hz,
-            "judge": self.cfg.judge.rate_hz,
-        }
-        every = {name: self._every(hz, ctrl_dt) for name, hz in rates.items()}
+        tof_every = max(1, round(1.0 / self.cfg.tof.rate_hz / ctrl_dt))
+        judge_every = max(1, round(1.0 / self.cfg.judge.rate_hz / ctrl_dt))
         k = 0
         while not self._stop and self.sim.time_s < max_time_s:
             self._poll_mavlink()
             self.devices.poll()
-            if k % every["hb"] == 0:
-                self._send_heartbeat()
-            if k % every["state"] == 0:
-                self._send_state()
-            if k % every["sys"] == 0:
-                self._send_sys_state()
-            if k % every["tof"] == 0:
+            self._send_due()
+            if k % tof_every == 0:
                 self.devices.send_frame()
-            if k % every["judge"] == 0:
+            if k % judge_every == 0:
                 self.judge.observe_sim(self.sim, self.autopilot.armed)
             p, v, q, w = self.sim.state_lists()
-            self.sim.set_rotor_thrusts(self.autopilot.update(self.sim.time_s, p, v, q, w))
+            thrust = self.autopilot.update(self.sim.time_s, p, v, q, w)
+            self.battery.step(sum(thrust), ctrl_dt)
+            self.sim.set_rotor_thrusts(thrust)
             self.sim.step(nstep)
             k += 1
             self._pace()
@@ -251,8 +761,11 @@ class Px4SimServer:
             time.sleep(ahead)
 
     def _client_gone(self) -> bool:
+        """The client sent nothing for ``client_timeout_s`` and the vehicle is disarmed (while
+        armed, the autopilot's failsafes fly it down first, as PX4 with NAV_DLL_ACT 0)."""
         seen = self.client_seen_wall
-        return seen is not None and time.monotonic() - seen > self.client_timeout_s
+        lost = seen is not None and time.monotonic() - seen > self.client_timeout_s
+        return lost and not self.autopilot.armed
 
     def summary(self) -> dict[str, Any]:
         """Physics-judged landings, built as ``qr01 simulate`` builds its summary."""
