@@ -345,7 +345,8 @@ class Autopilot:
             return
         if self._landed_since is None:
             self._landed_since = t
-        self.landed = t - self._landed_since >= c.land_time_s
+        # once landed (at boot, too) it stays landed while calm, as PX4's detector
+        self.landed = self.landed or t - self._landed_since >= c.land_time_s
 
     def update(
         self, t: float, pos: list[float], vel: list[float], quat: list[float], rate: list[float]

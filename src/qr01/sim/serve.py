@@ -202,6 +202,7 @@ class Px4SimServer:
         self.rates_hz = dict(DEFAULT_RATES_HZ)
         self._next_t = dict.fromkeys(self.rates_hz, 0.0)
         self._texts: dict[str, float] = {}
+        self._text_id = 0
         self.bad_messages = 0  # messages that could not be handled (never fatal)
         self._stop = False
         self._t0_wall = time.monotonic()
@@ -268,7 +269,13 @@ class Px4SimServer:
         if now - self._texts.get(text, -math.inf) < STATUSTEXT_EVERY_S:
             return
         self._texts[text] = now
-        self.conn.mav.statustext_send(severity, text.encode()[:50])
+        data = text.encode()[:200]
+        if len(data) <= 50:
+            self.conn.mav.statustext_send(severity, data)
+            return
+        self._text_id = self._text_id % 0xFFFF + 1  # MAVLink 2 chunks share an id
+        for seq, k in enumerate(range(0, len(data), 50)):
+            self.conn.mav.statustext_send(severity, data[k : k + 50], self._text_id, seq)
 
     @staticmethod
     def _for_us(msg: Any) -> bool:
