@@ -147,8 +147,8 @@ def test_5_force_disarm_in_the_air_kills(cfg):
 def test_6_a_heartbeat_pause_does_not_end_the_session(cfg):
     with served(cfg, client_timeout_s=3.0) as (server, c):
         take_off(c, -3.0)
-        c.heartbeats = False  # set-points still streaming
-        time.sleep(5.0)
+        c.heartbeats = False  # set-points still streaming, past the client timeout
+        time.sleep(4.0)
         assert server.thread.is_alive() and server.autopilot.mode == Mode.OFFBOARD
         assert abs(c.ned()[2] + 3.0) < 0.3
         c.heartbeats = True
