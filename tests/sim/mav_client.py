@@ -136,7 +136,9 @@ class Client:
 
 
 @contextmanager
-def served(cfg, speed: float = 4.0, **kw: Any) -> Iterator[tuple[Px4SimServer, Client]]:
+def served(
+    cfg, speed: float = 4.0, planes: tuple = (), **kw: Any
+) -> Iterator[tuple[Px4SimServer, Client]]:
     """A server in a thread (sending to a fresh loopback port) and a client there."""
     mav, dev = free_udp_port(), free_udp_port()
     client = Client(mav)

@@ -204,6 +204,7 @@ class Px4SimServer:
         self._texts: dict[str, float] = {}
         self._text_id = 0
         self.bad_messages = 0  # messages that could not be handled (never fatal)
+        self.messages_in = 0  # every decoded message, BAD_DATA included
         self._stop = False
         self._t0_wall = time.monotonic()
 
@@ -530,6 +531,7 @@ class Px4SimServer:
                 continue
             if msg is None:
                 return
+            self.messages_in += 1
             try:
                 self._handle(msg)
             except Exception:
