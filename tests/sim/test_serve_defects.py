@@ -301,6 +301,11 @@ def test_12_attitude_target_offboard_and_mode_zero_refused(cfg):
         z0 = c.ned()[2]
         assert c.wait(lambda: c.ned()[2] < z0 - 1.0, 5)  # 60 % thrust climbs
         assert server.autopilot.mode == Mode.OFFBOARD
+        nan = math.nan
+        c.send("set_attitude_target_send", 0, 1, 1, 0, [nan, 0, 0, 0], nan, 0, 0, nan)
+        assert c.wait(lambda: "SET_ATTITUDE_TARGET invalid" in c.texts, 2)
+        thrust = server.autopilot.controller.last_rate_sp
+        assert all(math.isfinite(v) for v in thrust)
 
 
 def test_13_refusals_of_what_is_not_implemented(cfg):

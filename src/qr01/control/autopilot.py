@@ -146,7 +146,7 @@ class Autopilot:
         self._attitude: AttitudeTarget | None = None  # the stream is attitude, not position
         self._yaw_rate = math.nan  # offboard yaw-rate set-point (rad/s), NaN: none
         self._yaw_sp: float | None = None  # held or integrated heading (rad)
-        self._takeoff_z: float | None = None  # AUTO.TAKEOFF target height, world ENU (m)
+        self._takeoff_z: float | None = None  # AUTO.TAKEOFF height above home (m)
 
     # ---------------------------------------------------------------- commands
     def send_setpoint(
@@ -169,6 +169,8 @@ class Autopilot:
         it would use.
         """
         rates = target.body_rate_radps
+        if target.quat_wxyz is not None:  # with an attitude, a non-finite rate is no rate
+            rates = tuple(r if math.isfinite(r) else math.nan for r in rates)  # type: ignore[assignment]
         q_ok = target.quat_wxyz is None or (
             all(math.isfinite(c) for c in target.quat_wxyz)
             and abs(math.fsum(c * c for c in target.quat_wxyz) - 1.0) < 0.1
@@ -192,7 +194,7 @@ class Autopilot:
             self.events.rejected.append("takeoff: disarmed or bad altitude")
             return False
         self.mode = Mode.TAKEOFF
-        self._takeoff_z = altitude_m  # relative until the home is known
+        self._takeoff_z = altitude_m
         self._hold = None
         return True
 
