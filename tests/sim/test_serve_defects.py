@@ -288,8 +288,11 @@ def test_11_telemetry_health_battery_and_geodetic_position(cfg):
 
 def test_12_attitude_target_offboard_and_mode_zero_refused(cfg):
     with served(cfg) as (server, c):
-        assert c.set_mode(6, 0, flags=0).result == M.MAV_RESULT_DENIED  # param1 = 0
-        assert c.set_mode(4, 3, flags=0).result == M.MAV_RESULT_DENIED
+        rejected = M.MAV_RESULT_TEMPORARILY_REJECTED  # PX4's commander's answer
+        assert c.set_mode(6, 0, flags=0).result == rejected  # param1 = 0
+        assert c.set_mode(4, 3, flags=0).result == rejected
+        assert "Unsupported base mode" in c.texts
+        assert c.set_mode(6).result == rejected  # offboard without a set-point stream
 
         def att() -> None:
             c.conn.mav.set_attitude_target_send(0, 1, 1, 1 | 2 | 4, [1, 0, 0, 0], 0, 0, 0, 0.6)

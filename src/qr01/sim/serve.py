@@ -356,7 +356,8 @@ class Px4SimServer:
                     self._statustext("Disarming denied: not landed", m.MAV_SEVERITY_CRITICAL)
             self._send_ack(command, res)
         elif command == m.MAV_CMD_DO_SET_MODE:
-            res = ok if self._set_mode(p) else denied
+            # PX4's commander: a mode change it cannot make is TEMPORARILY_REJECTED
+            res = ok if self._set_mode(p) else m.MAV_RESULT_TEMPORARILY_REJECTED
             self._send_ack(command, res, self.cfg.serve.mode_change_acks)
         elif command == m.MAV_CMD_NAV_TAKEOFF:
             # param7: altitude AMSL (m); NaN: MIS_TAKEOFF_ALT above home, as PX4
@@ -395,11 +396,15 @@ class Px4SimServer:
         if not all(math.isfinite(v) for v in p[:3]):
             return False
         if not int(p[0]) & self.m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            # PX4 reads the base mode then (AUTO_ENABLED: mission, MANUAL_INPUT: manual
+            # modes), none of which the stand-in flies; with neither it says this
+            self._statustext("Unsupported base mode", self.m.MAV_SEVERITY_CRITICAL)
             return False
         main, sub = int(p[1]), int(p[2])
         if main == PX4_MAIN_MODE_OFFBOARD:
             return ap.set_offboard(t)
         if main != PX4_MAIN_MODE_AUTO:
+            self._statustext("Unsupported main mode", self.m.MAV_SEVERITY_CRITICAL)
             return False
         if sub == PX4_SUB_MODE_AUTO_LOITER:
             return ap.hold()
