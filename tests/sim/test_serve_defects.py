@@ -220,6 +220,12 @@ def test_8_parameters_are_served_and_a_set_changes_the_flight(cfg):
         c.send("param_set_send", 1, 1, b"MPC_XY_VEL_MAX", -5.0, M.MAV_PARAM_TYPE_REAL32)
         assert c.wait(lambda: "MPC_XY_VEL_MAX" in c.params, 2)
         assert c.params["MPC_XY_VEL_MAX"].param_value == pytest.approx(1.0)
+        c.send("param_set_send", 1, 1, b"NAV_DLL_ACT", 0.0, M.MAV_PARAM_TYPE_INT32)
+        assert c.wait(lambda: "PARAM_ERROR" in c.latest, 2)
+        assert c.latest["PARAM_ERROR"].error == M.MAV_PARAM_ERROR_READ_ONLY
+        c.send("param_set_send", 1, 1, b"NO_SUCH_PARAM", 1.0, M.MAV_PARAM_TYPE_REAL32)
+        assert c.wait(lambda: c.latest["PARAM_ERROR"].param_id == "NO_SUCH_PARAM", 2)
+        assert c.latest["PARAM_ERROR"].error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST
         take_off(c, -3.0)
         c.stream = c.position_target(pos=(20.0, 0.0, -3.0))
         time.sleep(1.5)

@@ -246,7 +246,9 @@ class Px4SimServer:
             self._param_error(name, self.m.MAV_PARAM_ERROR_DOES_NOT_EXIST)
             return
         want = self.m.MAV_PARAM_TYPE_INT32 if p.type == "INT32" else self.m.MAV_PARAM_TYPE_REAL32
-        if msg.param_type != want:
+        if p.read_only:
+            self._param_error(name, self.m.MAV_PARAM_ERROR_READ_ONLY)
+        elif msg.param_type != want:
             self._statustext(f"param type mismatch: {name}", self.m.MAV_SEVERITY_ERROR)
         else:
             new = px4_params.with_value(self.cfg, p, px4_params.decode(p, msg.param_value))
