@@ -146,6 +146,14 @@ class FakeVehicle:
         )
 
 
+def cast_frame(vehicle: FakeVehicle, world: World, zones: ZoneGeometry, t: float) -> ToFFrame:
+    """The ToF frame the vehicle's sensor sees now (level body, its yaw), noise-free."""
+    r = rotation_z(vehicle.yaw)
+    origin = vehicle.pos + r @ zones.origin_body_m
+    dist = world.cast(origin, zones.point_dirs_body @ r.T)
+    return ToFFrame.from_arrays(dist * 1000.0, np.full(64, 5), t)
+
+
 def scripted_flight(cfg, slope_deg: float, aspect_deg: float, max_time_s: float = 150.0):
     world = World(slope_deg, aspect_deg)
     vehicle = FakeVehicle(cfg, world)
@@ -156,12 +164,7 @@ def scripted_flight(cfg, slope_deg: float, aspect_deg: float, max_time_s: float 
     while not node.done and k * DT < max_time_s:
         t = k * DT
         odom = vehicle.odometry(t)
-        frame = None
-        if k % 10 == 0:
-            r = rotation_z(vehicle.yaw)
-            origin = vehicle.pos + r @ zones.origin_body_m
-            dist = world.cast(origin, zones.point_dirs_body @ r.T)
-            frame = ToFFrame.from_arrays(dist * 1000.0, np.full(64, 5), t)
+        frame = cast_frame(vehicle, world, zones, t) if k % 10 == 0 else None
         out = node.step(t, odom, frame)
         phase = out.phase.value
         if phase == "descend" and log["servo_at_descent"] is None:

@@ -214,23 +214,15 @@ def scripted(cfg):
 
 
 def _fly(cfg, node, vehicle, world, scripted, seconds, on_step=None):
-    import numpy as np
 
-    from qr01.geometry import rotation_z
     from qr01.perception.zones import ZoneGeometry
-    from qr01.ports import ToFFrame
 
     zones = ZoneGeometry.from_config(cfg.tof)
     dt = scripted.DT
     k0 = getattr(node, "_k", 0)
     for k in range(k0, k0 + round(seconds / dt)):
         t = k * dt
-        frame = None
-        if k % 10 == 0:
-            r = rotation_z(vehicle.yaw)
-            origin = vehicle.pos + r @ zones.origin_body_m
-            dist = world.cast(origin, zones.point_dirs_body @ r.T)
-            frame = ToFFrame.from_arrays(dist * 1000.0, np.full(64, 5), t)
+        frame = scripted.cast_frame(vehicle, world, zones, t) if k % 10 == 0 else None
         node.step(t, vehicle.odometry(t), frame)
         if on_step is not None:
             on_step(t)
