@@ -40,6 +40,7 @@ __all__ = [
     "rotvec_to_matrix",
     "skew",
     "tilt_of",
+    "wrap_2pi",
     "wrap_pi",
     "yaw_of",
 ]
@@ -54,6 +55,12 @@ Quat = tuple[float, float, float, float]
 def wrap_pi(angle_rad: float) -> float:
     """Angle wrapped to [-pi, pi) (rad)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def wrap_2pi(angle_rad: float) -> float:
+    """Angle wrapped to [0, 2 pi) (rad); never 2 pi itself (``-1e-17 % (2 pi)`` is 2 pi)."""
+    r = angle_rad % (2.0 * math.pi)
+    return 0.0 if r >= 2.0 * math.pi else r
 
 
 def cross(u: Vec, v: Vec) -> Vec:

@@ -214,23 +214,15 @@ def scripted(cfg):
 
 
 def _fly(cfg, node, vehicle, world, scripted, seconds, on_step=None):
-    import numpy as np
 
-    from qr01.geometry import rotation_z
     from qr01.perception.zones import ZoneGeometry
-    from qr01.ports import ToFFrame
 
     zones = ZoneGeometry.from_config(cfg.tof)
     dt = scripted.DT
     k0 = getattr(node, "_k", 0)
     for k in range(k0, k0 + round(seconds / dt)):
         t = k * dt
-        frame = None
-        if k % 10 == 0:
-            r = rotation_z(vehicle.yaw)
-            origin = vehicle.pos + r @ zones.origin_body_m
-            dist = world.cast(origin, zones.point_dirs_body @ r.T)
-            frame = ToFFrame.from_arrays(dist * 1000.0, np.full(64, 5), t)
+        frame = scripted.cast_frame(vehicle, world, zones, t) if k % 10 == 0 else None
         node.step(t, vehicle.odometry(t), frame)
         if on_step is not None:
             on_step(t)
@@ -313,3 +305,117 @@ def test_heights_are_relative_to_where_the_vehicle_armed(cfg, scripted):
     cruise = [p for p in seen if abs(p[2] - (cfg.mission.cruise_altitude_m + offset[2])) < 1e-9]
     assert cruise, "no set-point at cruise height in the vehicle's frame"
     assert node.mission.s.frame_offset_m == pytest.approx(tuple(offset), abs=1e-3)
+
+
+# ------------------------------------------------------------------ link loss and bad input
+
+
+def test_link_loss_is_seen_within_a_second_from_the_telemetry(px4):
+    # PX4 streams its position at 30-50 Hz; heartbeats come at 1 Hz, too slow to wait for
+    peer, link, _ = px4
+    _settle(link)
+    assert not link.lost
+    peer.close()
+    start = time.monotonic()
+    while not link.lost and time.monotonic() - start < 3.0:
+        time.sleep(0.01)
+    assert time.monotonic() - start < 1.0
+    assert "telemetry" in link.lost_reason
+
+
+def test_a_dead_reader_thread_is_a_lost_link(px4):
+    _, link, _ = px4
+    _settle(link)
+
+    def explode(*_a, **_k):
+        raise ValueError("a bug, not a socket error")
+
+    link.conn.recv_match = explode
+    time.sleep(0.3)
+    assert link.lost and "reader thread died: ValueError" in link.lost_reason
+
+
+def test_devices_survive_absurdly_nested_json(cfg):
+    import socket
+
+    from qr01.hw.devices import SimDevices
+    from qr01.sim.device_server import DeviceServer
+
+    class Servo:
+        def __init__(self):
+            self.got = []
+
+        def command(self, rad):
+            self.got.append(rad)
+
+    servo = Servo()
+    server = DeviceServer(servo, 0, n_planes=1)
+    client = SimDevices(port=server.port)
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        attacker.sendto(b"[" * 5000, ("127.0.0.1", server.port))
+        attacker.sendto(b'{"servo_rad": ' + b"[" * 5000, ("127.0.0.1", server.port))
+        client.command(0.25)
+        time.sleep(0.1)
+        server.poll()  # must not raise
+        assert servo.got == [0.25]
+        # and the client side of the channel
+        attacker.sendto(b"[" * 5000, client.sock.getsockname())
+        assert client.poll() is None
+    finally:
+        attacker.close()
+        client.close()
+        server.close()
+
+
+def test_many_peers_on_the_udpin_port_neither_crash_nor_get_the_setpoints(px4):
+    # hardening: "Set changed size during iteration" from pymavlink's peer set, and every
+    # peer that sent a datagram received QR01's set-points
+    import socket
+
+    import numpy as np
+
+    from qr01.ports import PositionSetpoint
+
+    peer, link, port = px4
+    _settle(link)
+    others = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]
+    try:
+        for _ in range(30):
+            for s in others:
+                s.sendto(b"\xfd\x00", ("127.0.0.1", port))  # junk: enough to join the set
+            link.send_setpoint(PositionSetpoint(np.array([1.0, 2.0, 3.0])), 0.0)
+            time.sleep(0.01)
+        time.sleep(0.3)
+        assert link.error is None and not link.lost
+        for s in others:
+            s.setblocking(False)
+            with pytest.raises(BlockingIOError):
+                s.recv(4096)  # nothing was sent to a peer that is not the autopilot
+        assert any(m.get_type() == "SET_POSITION_TARGET_LOCAL_NED" for m in peer.received)
+    finally:
+        for s in others:
+            s.close()
+
+
+def test_nobody_else_can_bind_the_udpin_port(px4):
+    # a second socket with SO_REUSEADDR on 14540 took 60 % of the telemetry
+    import socket
+
+    _, _, port = px4
+    thief = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    thief.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        with pytest.raises(OSError):
+            thief.bind(("127.0.0.1", port))
+    finally:
+        thief.close()
+
+
+def test_a_udpout_link_listens_on_loopback_only():
+    port = free_udp_port()
+    link = MavlinkVehicle(f"udpout:127.0.0.1:{port}")
+    try:
+        assert link.conn.port.getsockname()[0] == "127.0.0.1"
+    finally:
+        link.close()

@@ -4,7 +4,6 @@ simulator's. Imports neither MuJoCo nor matplotlib until it writes the figures a
 from __future__ import annotations
 
 import argparse
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -14,17 +13,22 @@ from qr01.cli.common import (
     console,
     error,
     finish_run,
+    mavlink_url,
     planes_from_args,
+    port,
+    seconds,
 )
 from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.mavlink_link import FLY_URL
+from qr01.log.run_folder import RunFolderError, default_run_folder, prepare_run_folder
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``qr01 fly``."""
     parser.add_argument(
         "--connect",
+        type=mavlink_url,
         default=FLY_URL,
         help=f"pymavlink URL of PX4 (default {FLY_URL}, SITL's "
         "offboard port; on the Pi e.g. /dev/serial0,921600)",
@@ -35,10 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="pi",
         help="pi: VL53L5CX + PWM servo; sim: the devices of qr01 sim serve",
     )
-    parser.add_argument("--devices-port", type=int, default=DEVICES_PORT)
+    parser.add_argument("--devices-port", type=port, default=DEVICES_PORT)
     add_planes_flags(parser)
-    parser.add_argument("--connect-timeout-s", type=float, default=30.0)
-    parser.add_argument("--max-time-s", type=float, default=1800.0)
+    parser.add_argument("--connect-timeout-s", type=seconds, default=30.0)
+    parser.add_argument("--max-time-s", type=seconds, default=1800.0)
     parser.add_argument(
         "--out", type=Path, default=None, help="run folder (default runs/fly-<timestamp>/)"
     )
@@ -68,8 +72,11 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         tof, servo = _devices(args, cfg)
     except (ScenarioError, HardwareError) as err:
         return error(str(err))
-    out = args.out or Path("runs") / datetime.now(UTC).strftime("fly-%Y%m%d-%H%M%S")
-    link = MavlinkVehicle(args.connect)
+    try:
+        out = prepare_run_folder(args.out or default_run_folder("fly-"))
+    except RunFolderError as err:
+        return error(str(err))
+    link = MavlinkVehicle(args.connect, telemetry_timeout_s=cfg.mission.link_loss_timeout_s)
     try:
         link.wait_for_autopilot(args.connect_timeout_s)
         console.print(f"PX4 found on {args.connect}; flying {len(planes)} target(s)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "the landing mission in simulation"),
     "campaign": ("campaign", "many randomized landings: success vs slope, failures"),
     "view": ("view", "MuJoCo's interactive viewer following a live run"),
-    "sim": ("sim", "sim serve: the simulation as a PX4 over MAVLink, in real time"),
+    "sim": ("sim", "sim serve|px4|airframe: the simulation behind a stand-in or real PX4"),
     "fly": ("fly", "the landing mission on PX4 over MAVLink with real or sim devices"),
     "tagmap": ("tagmap", "the AprilTag floor map: map.yaml, map.png and printable tiles"),
     "calibrate-camera": ("calibrate_camera", "camera intrinsics from chessboard images"),
@@ -73,10 +74,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(args.config)
     except ConfigError as err:
         return error(str(err))
+    # SIGTERM ends a run as Ctrl-C does: the loops stop cleanly and the run folder (summary,
+    # MCAP index) is still written (a command may install its own handler, as sim serve does)
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         return int(args.run(args, cfg))
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -82,7 +82,7 @@ def fly(
         while not node.done:
             t = clock() - t0
             if link.lost:
-                aborted = "link lost: no autopilot heartbeat"
+                aborted = getattr(link, "lost_reason", "link lost")
                 break
             if t > max_time_s:
                 aborted = f"mission took longer than {max_time_s:.0f} s"
@@ -94,6 +94,12 @@ def fly(
             sleep(max(0.0, nxt - (clock() - t0)))
     except KeyboardInterrupt:
         interrupted = True
+    events = []
+    if aborted is not None or interrupted:
+        events.append(
+            {"t_s": clock() - t0, "unix_s": time.time(), "what": aborted or "interrupted"}
+        )
+        events.append(_safe_legs(cfg, servo, clock() - t0))
     t_end = clock() - t0
     landings = judge.outcomes(cfg, planes, node.mission.s.attempts)
     result = RunResult(
@@ -107,9 +113,18 @@ def fly(
         interrupted,
         source="fly",
         aborted=aborted,
+        events=events,
     )
     notify(observers, "on_finish", result)
     return result
+
+
+def _safe_legs(cfg: VehicleConfig, servo: ServoSink, t: float) -> dict[str, Any]:
+    """The gear's reaction when the run ends early (``mission.on_link_loss``): hold the last
+    servo command, or level the legs (servo 0) for whatever PX4's failsafe lands on."""
+    if cfg.mission.on_link_loss == "level":
+        servo.command(0.0)
+    return {"t_s": t, "unix_s": time.time(), "what": f"legs: {cfg.mission.on_link_loss}"}
 
 
 def _tick(

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 import os
+import select
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -45,6 +47,24 @@ SERVE_URL = f"udpout:127.0.0.1:{SITL_OFFBOARD_PORT}"
 FLY_URL = f"udpin:127.0.0.1:{SITL_OFFBOARD_PORT}"
 COMPANION_SYSID = 1
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+
+
+def exclusive_loopback(conn: Any) -> None:
+    """Make a pymavlink UDP connection's socket this process's alone, on loopback.
+
+    pymavlink sets SO_REUSEADDR on a ``udpin`` socket, so a second process could bind the same
+    port and take a share of the autopilot's telemetry (seen: 60 %); clearing the flag after
+    the bind refuses it. A ``udpout`` socket is bound to 127.0.0.1 before its first send, so
+    it does not listen on every interface.
+    """
+    sock = getattr(conn, "port", None)
+    if not isinstance(sock, socket.socket) or sock.type != socket.SOCK_DGRAM:
+        return  # a serial port or TCP: nothing to do
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+    if getattr(conn, "udp_server", False):
+        return
+    if sock.getsockname()[1] == 0:  # not bound yet: the first send would bind 0.0.0.0
+        sock.bind(("127.0.0.1", 0))
 
 
 class LinkError(RuntimeError):
@@ -103,6 +123,7 @@ class _State:
     quat_ned_frd: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     rates_frd: tuple[float, float, float] = (0.0, 0.0, 0.0)
     time_boot_s: float = 0.0
+    last_telemetry: float | None = None
 
 
 class MavlinkVehicle:
@@ -117,9 +138,19 @@ class MavlinkVehicle:
         Set-point stream rate (PX4 needs more than 2 Hz; we default to 20 Hz).
     heartbeat_timeout_s : float
         No autopilot heartbeat for this long means the link is lost.
+    telemetry_timeout_s : float
+        No LOCAL_POSITION_NED for this long, after the first, means the link is lost too: PX4
+        streams it at 30-50 Hz, so a dead link shows in well under a second (heartbeats come
+        at 1 Hz only).
     """
 
-    def __init__(self, url: str, stream_hz: float = 20.0, heartbeat_timeout_s: float = 3.0):
+    def __init__(
+        self,
+        url: str,
+        stream_hz: float = 20.0,
+        heartbeat_timeout_s: float = 3.0,
+        telemetry_timeout_s: float = 0.5,
+    ):
         if stream_hz < 10.0:
             raise ValueError(f"stream_hz must be >= 10 (PX4 offboard rule), got {stream_hz}")
         # pymavlink reads MAVLINK20 at import: speak MAVLink 2 like PX4
@@ -131,13 +162,18 @@ class MavlinkVehicle:
         self.conn = mavutil.mavlink_connection(
             url, source_system=COMPANION_SYSID, source_component=COMPANION_COMPID
         )
+        exclusive_loopback(self.conn)
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
+        self.telemetry_timeout_s = telemetry_timeout_s
+        self.error: str | None = None  # a thread that died, and why
+        self._lost_reason: str | None = None
         self.state = _State()
         self._lock = threading.Lock()
         self._acks: dict[int, list[tuple[float, int]]] = {}  # command -> [(received, result)]
         self._texts: list[tuple[float, str]] = []  # STATUSTEXT warnings, newest last
         self._setpoint: PositionSetpoint | None = None
         self._target: tuple[int, int] | None = None  # the autopilot we fly: (system, component)
+        self._peer: tuple[str, int] | None = None  # its address on a udpin link
         self.refusal: str | None = None
         self._stop = threading.Event()
         self._threads = [
@@ -149,15 +185,41 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ threads
     def _reader(self) -> None:
+        try:
+            self._read_forever()
+        except Exception as err:  # the link is gone for the mission: say so, do not hang
+            self.error = f"reader thread died: {type(err).__name__}: {err}"
+
+    def _read_forever(self) -> None:
         m = self._mavutil.mavlink
+        fd = getattr(self.conn, "fd", None)
         while not self._stop.is_set():
-            try:
-                msg = self.conn.recv_match(blocking=True, timeout=0.1)
-            except OSError:
-                continue
-            if msg is None:
-                continue
-            self._take(msg, m)
+            if fd is not None:  # wait outside the lock, read inside it
+                select.select([fd], [], [], 0.1)
+            with self._lock:  # pymavlink's udpin adds peers while reading, sends while writing
+                while True:
+                    try:
+                        msg = self.conn.recv_match(blocking=fd is None, timeout=0.1)
+                    except OSError:
+                        msg = None
+                    if msg is None:
+                        break
+                    self._take(msg, m)
+                    self._learn_peer(msg)
+
+    def _learn_peer(self, msg: Any) -> None:
+        """On a udpin link, remember the address the chosen autopilot's heartbeats come from:
+        set-points and commands then go to it alone, not to every peer that sent a datagram."""
+        alive = getattr(self.conn, "clients_last_alive", None)
+        if not alive or msg.get_type() != "HEARTBEAT":
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == self._target:
+            self._peer = max(alive, key=alive.get)  # the datagram just read
+
+    def _pin_peer(self) -> None:
+        """Before a write on a udpin link: the chosen autopilot is the only destination."""
+        if self._peer is not None and getattr(self.conn, "clients", None) is not None:
+            self.conn.clients = {self._peer}
 
     def _take(self, msg: Any, m: Any) -> None:
         """One message from the link: only the chosen autopilot's count."""
@@ -177,6 +239,7 @@ class MavlinkVehicle:
             s.system_status = msg.system_status
         elif kind == "LOCAL_POSITION_NED":
             s.position_ned = (msg.x, msg.y, msg.z)
+            s.last_telemetry = time.monotonic()
             s.velocity_ned = (msg.vx, msg.vy, msg.vz)
             s.time_boot_s = msg.time_boot_ms / 1000.0
         elif kind == "ATTITUDE_QUATERNION":
@@ -209,12 +272,19 @@ class MavlinkVehicle:
         return (ts in (0, COMPANION_SYSID)) and (tc in (0, COMPANION_COMPID))
 
     def _writer(self) -> None:
+        try:
+            self._write_forever()
+        except Exception as err:  # set-points stopped: the mission must not carry on
+            self.error = f"writer thread died: {type(err).__name__}: {err}"
+
+    def _write_forever(self) -> None:
         m = self._mavutil.mavlink
         next_hb = 0.0
         period = 1.0 / self.stream_hz
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
+                self._pin_peer()
                 if now >= next_hb:
                     self.conn.mav.heartbeat_send(
                         m.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -253,8 +323,31 @@ class MavlinkVehicle:
     # ------------------------------------------------------------------ state
     @property
     def lost(self) -> bool:
-        """True once the autopilot's heartbeats stopped for ``heartbeat_timeout_s``."""
-        return time.monotonic() - self.state.last_heartbeat > self.heartbeat_timeout_s
+        """True once the autopilot's heartbeats stopped for ``heartbeat_timeout_s``, its
+        position stream for ``telemetry_timeout_s``, or a link thread died (latched, with the
+        reason in :attr:`lost_reason`)."""
+        if self._lost_reason is not None:
+            return True
+        why = self._why_lost()
+        if why is not None and self.state.last_heartbeat > -math.inf:
+            self._lost_reason = why  # it was alive and is gone: that stays so
+        return why is not None
+
+    @property
+    def lost_reason(self) -> str | None:
+        """Why the link was declared lost, as it was at that moment (None while it is not)."""
+        return self._lost_reason
+
+    def _why_lost(self) -> str | None:
+        now, s = time.monotonic(), self.state
+        if self.error is not None:
+            return f"link lost: {self.error}"
+        if s.last_telemetry is not None and now - s.last_telemetry > self.telemetry_timeout_s:
+            gap = now - s.last_telemetry
+            return f"link lost: no autopilot telemetry for {gap:.2f} s"
+        if now - s.last_heartbeat > self.heartbeat_timeout_s:
+            return "link lost: no autopilot heartbeat"
+        return None
 
     @property
     def armed(self) -> bool:
@@ -322,6 +415,7 @@ class MavlinkVehicle:
     def send_setpoint(self, sp: PositionSetpoint, time_s: float) -> None:
         """Replace the streamed set-point (sent at once and then at ``stream_hz``)."""
         with self._lock:
+            self._pin_peer()
             self._setpoint = sp
             if self._target is not None:
                 self._send_setpoint(sp)
@@ -340,6 +434,7 @@ class MavlinkVehicle:
         p = list(params) + [0.0] * (7 - len(params))
         sent = time.monotonic()
         with self._lock:
+            self._pin_peer()
             self.conn.mav.command_long_send(self._target[0], self._target[1], command, 0, *p)
         deadline = sent + timeout_s
         result = None

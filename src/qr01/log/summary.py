@@ -304,6 +304,7 @@ def build_summary(
     time_split_s: dict[str, float] | None = None,
     interrupted: bool = False,
     aborted: str | None = None,
+    events: Sequence[dict[str, Any]] = (),
     localization: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The ``summary.json`` / ``--json`` object of every run.
@@ -324,6 +325,9 @@ def build_summary(
         Stopped by a signal before the mission ended.
     aborted : str or None
         Why the run ended early (a lost link, a time limit), None if it ran to the end.
+    events : sequence of dict
+        What happened to the run itself, in order: ``t_s`` (the run's clock), ``unix_s``
+        (wall clock) and ``what`` (e.g. the link loss and the gear's reaction).
     localization : dict, optional
         What the vehicle flew on when it was not the truth (simulation's estimator: mode,
         camera frames and poses, fused and rejected samples); the key is left out otherwise.
@@ -342,6 +346,7 @@ def build_summary(
         "time_split_s": time_split_s or {},
         "interrupted": interrupted,
         "aborted": aborted,
+        "events": list(events),
         **extra,
     }
 
@@ -360,6 +365,7 @@ class RunResult:
     interrupted: bool = False
     source: str = "simulate"
     aborted: str | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
     localization: dict[str, Any] | None = None
 
     @property
@@ -384,5 +390,6 @@ class RunResult:
             time_split_s=self.time_split_s,
             interrupted=self.interrupted,
             aborted=self.aborted,
+            events=self.events,
             localization=self.localization,
         )

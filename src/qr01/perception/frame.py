@@ -29,6 +29,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from qr01.files import FileReadError, read_text
 from qr01.ports import _DEFAULT_ZONES, NO_TARGET_STATUS, ToFFrame
 
 __all__ = [
@@ -46,6 +47,13 @@ class FrameFormatError(ValueError):
 # ---------------------------------------------------------------- strict JSON (CLI)
 
 
+def _to_float(v: float) -> float:
+    try:
+        return float(v)
+    except OverflowError:  # an integer beyond the float range
+        return math.inf
+
+
 def _strict_numbers(values: Any, key: str, n: int, *, integers: bool) -> list[float]:
     if not isinstance(values, list):
         kind = type(values).__name__
@@ -60,6 +68,8 @@ def _strict_numbers(values: Any, key: str, n: int, *, integers: bool) -> list[fl
         # bool is an int in Python; a true/false in a range list is a mistake, not a number
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise FrameFormatError(f"'{key}'[{i}] must be a number, got {json.dumps(v)}")
+        if math.isinf(_to_float(v)):  # NaN is "no reading" (as null); infinity is no range
+            raise FrameFormatError(f"'{key}'[{i}] must be a finite number, got {str(v)[:40]}")
         if integers and not (float(v).is_integer() and 0 <= v <= 255):
             raise FrameFormatError(f"'{key}'[{i}] must be an integer status 0..255, got {v!r}")
         out.append(float(v))
@@ -106,11 +116,13 @@ def load_frame_json(path: str | Path, n_zones: int = _DEFAULT_ZONES) -> ToFFrame
     """
     p = Path(path)
     try:
-        text = p.read_text()
-    except OSError as err:
-        raise FrameFormatError(f"cannot read frame file {p}: {err.strerror}") from None
+        text = read_text(p, "frame file")
+    except FileReadError as err:
+        raise FrameFormatError(str(err)) from None
     try:
         obj = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise FrameFormatError(f"{p} is not valid JSON: {err}") from None
+    except RecursionError:
+        raise FrameFormatError(f"{p} is nested too deeply to be a frame") from None
+    except ValueError as err:  # JSONDecodeError, or an integer of more than 4300 digits
+        raise FrameFormatError(f"{p} is not valid JSON: {str(err)[:200]}") from None
     return parse_frame_obj(obj, str(p), n_zones)
