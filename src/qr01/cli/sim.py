@@ -25,7 +25,7 @@ from qr01.cli.common import (
     port,
     seconds,
 )
-from qr01.cli.simulate import add_scenario_arguments, scenario_from_args
+from qr01.cli.simulate import add_scenario_arguments, add_trial_flags, scenario_from_args
 from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.mavlink_link import SERVE_URL
@@ -66,18 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"serve: loopback UDP port for ToF frames and servo (default {DEVICES_PORT})",
     )
     add_scenario_arguments(parser)
-    parser.add_argument(
-        "--trial",
-        default=None,
-        metavar="SEED:INDEX",
-        help="px4/serve: fly trial INDEX of a campaign seeded SEED (qr01 campaign)",
-    )
-    parser.add_argument(
-        "--slope-deg",
-        default="0:25",
-        metavar="A:B",
-        help="with --trial: the campaign's slope range [deg] (default 0:25)",
-    )
+    add_trial_flags(parser)
     parser.add_argument(
         "--speed",
         type=float,

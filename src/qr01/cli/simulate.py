@@ -36,6 +36,22 @@ def add_localization_flag(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_trial_flags(parser: argparse.ArgumentParser) -> None:
+    """``--trial SEED:INDEX`` and ``--slope-deg A:B``: fly one trial of a campaign again."""
+    parser.add_argument(
+        "--trial",
+        default=None,
+        metavar="SEED:INDEX",
+        help="fly trial INDEX of a campaign seeded SEED again (qr01 campaign)",
+    )
+    parser.add_argument(
+        "--slope-deg",
+        default="0:25",
+        metavar="A:B",
+        help="with --trial: the campaign's slope range [deg] (default 0:25)",
+    )
+
+
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags that describe a scenario, shared by ``qr01 simulate`` and ``qr01 view``."""
     add_planes_flags(parser)
@@ -58,18 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=None, help="run folder (default runs/<timestamp>/)"
     )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
-    parser.add_argument(
-        "--trial",
-        default=None,
-        metavar="SEED:INDEX",
-        help="re-run trial INDEX of a campaign seeded SEED (qr01 campaign)",
-    )
-    parser.add_argument(
-        "--slope-deg",
-        default="0:25",
-        metavar="A:B",
-        help="with --trial: the campaign's slope range [deg] (default 0:25)",
-    )
+    add_trial_flags(parser)
     parser.add_argument(
         "--video",
         action="store_true",
