@@ -224,7 +224,7 @@ def rotvec_to_matrix(rotvec: ArrayLike) -> NDArray[np.float64]:
     ``rvec``), by Rodrigues' formula; exact to first order for tiny angles."""
     r = np.asarray(rotvec, dtype=float).reshape(3)
     theta = float(np.linalg.norm(r))
-    k = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    k = skew(r)
     if theta < 1e-12:
         return np.eye(3) + k
     k /= theta
@@ -234,10 +234,7 @@ def rotvec_to_matrix(rotvec: ArrayLike) -> NDArray[np.float64]:
 def matrix_to_rotvec(r: ArrayLike) -> NDArray[np.float64]:
     """Rotation vector (rad), shape (3,), of a rotation matrix; exact also for tiny angles
     (OpenCV's Rodrigues returns zero below about 1e-5 rad, which breaks finite differences)."""
-    w, x, y, z = quat_canonical(quat_from_matrix(r))
-    n = math.sqrt(x * x + y * y + z * z)
-    scale = 2.0 * math.atan2(n, w) / n if n > 1e-12 else 2.0 / w
-    return np.array([x * scale, y * scale, z * scale])
+    return np.array(quat_to_rotvec(quat_from_matrix(r)))
 
 
 def heading_of(r: ArrayLike, axis: int = 0) -> float:
