@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from qr01.config import VehicleConfig
 from qr01.control.autopilot import AttitudeTarget, Autopilot, LandedState, Mode
 from qr01.control.flight import FlightGains
-from qr01.geometry import GRAVITY_MPS2
+from qr01.geometry import GRAVITY_MPS2, euler_zyx
 from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.frames import (
     enu_to_ned,
@@ -114,23 +114,11 @@ def _mode_of(autopilot: Autopilot) -> int:
     return px4_custom_mode(PX4_MAIN_MODE_AUTO, PX4_SUB_MODE_AUTO_LOITER)
 
 
-def _convert_nan(convert: Callable[[ArrayLike], NDArray[np.float64]], v: ArrayLike) -> NDArray:
-    """Apply a frame change to a vector whose NaN entries mean "not controlled", keeping each
-    NaN on its own axis (a matrix product would spread it to every axis)."""
+def _finite_or_nan(v: ArrayLike) -> NDArray[np.float64]:
+    """``v`` with every non-finite entry as NaN, "not controlled" (the frame maps of
+    :mod:`qr01.hw.frames` keep each NaN on its own axis)."""
     v = np.asarray(v, dtype=float)
-    nan = ~np.isfinite(v)
-    out = convert(np.where(nan, 0.0, v))
-    out[np.abs(convert(nan.astype(float))) > 0.5] = math.nan
-    return out
-
-
-def _euler_ned_frd(q: ArrayLike) -> tuple[float, float, float]:
-    """Roll, pitch, yaw (rad, ZYX) of a world(NED)-from-body(FRD) quaternion (w, x, y, z)."""
-    w, x, y, z = (float(c) for c in q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    return np.where(np.isfinite(v), v, math.nan)
 
 
 class _GuardedServo:
@@ -477,7 +465,7 @@ class Px4SimServer:
             if mask & (8 | 16 | 32):
                 vel[:] = math.nan
             else:
-                yaw = _euler_ned_frd(quat_enu_flu_to_ned_frd(self.sim.odometry().quat_wxyz))[2]
+                yaw = euler_zyx(quat_enu_flu_to_ned_frd(self.sim.odometry().quat_wxyz))[2]
                 c, s = math.cos(yaw), math.sin(yaw)
                 vel = np.array([c * vel[0] - s * vel[1], s * vel[0] + c * vel[1], vel[2]])
             pos[:] = math.nan
@@ -496,8 +484,8 @@ class Px4SimServer:
         yaw = yaw_ned_to_enu(yaw_ned) if math.isfinite(yaw_ned) else math.nan
         rate = math.nan if mask & 2048 else float(msg.yaw_rate)
         yaw_rate_enu = float(ned_to_enu([0.0, 0.0, rate])[2]) if math.isfinite(rate) else math.nan
-        world = _convert_nan(ned_to_enu, pos) + self._origin  # served local -> simulator world
-        vel_enu = _convert_nan(ned_to_enu, vel)
+        world = ned_to_enu(_finite_or_nan(pos)) + self._origin  # served local -> simulator world
+        vel_enu = ned_to_enu(_finite_or_nan(vel))
         self.autopilot.send_setpoint(
             PositionSetpoint(world, yaw, vel_enu), self.sim.time_s, yaw_rate_enu
         )
@@ -518,7 +506,7 @@ class Px4SimServer:
                 (1, 2, 4), (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), strict=True
             )
         ]
-        rates = tuple(float(r) for r in _convert_nan(frd_to_flu, raw))
+        rates = tuple(float(r) for r in frd_to_flu(_finite_or_nan(raw)))
         if q is None and not all(math.isfinite(r) for r in rates):
             rates = tuple(0.0 if math.isnan(r) else r for r in rates)
         thrust = float(msg.thrust)
@@ -606,7 +594,7 @@ class Px4SimServer:
 
     def _send_attitude(self) -> None:
         o = self.sim.odometry()
-        roll, pitch, yaw = _euler_ned_frd(quat_enu_flu_to_ned_frd(o.quat_wxyz))
+        roll, pitch, yaw = euler_zyx(quat_enu_flu_to_ned_frd(o.quat_wxyz))
         w = o.angular_velocity_radps
         self.conn.mav.attitude_send(
             self._time_boot_ms(), roll, pitch, yaw, float(w[0]), -float(w[1]), -float(w[2])
@@ -628,7 +616,7 @@ class Px4SimServer:
         lat, lon, alt = self._geodetic(o.position_m)
         v = enu_to_ned(o.velocity_mps)
         rel = round((o.position_m[2] - self._home_world[2]) * 1000)
-        yaw = _euler_ned_frd(quat_enu_flu_to_ned_frd(o.quat_wxyz))[2]
+        yaw = euler_zyx(quat_enu_flu_to_ned_frd(o.quat_wxyz))[2]
         hdg = round(math.degrees(yaw) * 100) % 36000
         self.conn.mav.global_position_int_send(
             self._time_boot_ms(), lat, lon, alt, rel, *(round(float(c) * 100) for c in v), hdg
