@@ -10,6 +10,8 @@ import time
 import pytest
 from conftest import free_udp_port
 
+from qr01.hw.signing import write_key
+
 PLANES = "15:200"
 
 
@@ -17,7 +19,7 @@ def _qr01(*args: str) -> list[str]:
     return [sys.executable, "-m", "qr01.cli", *args]
 
 
-def _serve(out, mav_port, dev_port):
+def _serve(out, mav_port, dev_port, *extra):
     return subprocess.Popen(
         _qr01(
             "sim",
@@ -36,6 +38,7 @@ def _serve(out, mav_port, dev_port):
             str(out),
             "--max-time-s",
             "200",
+            *extra,
         ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -43,7 +46,7 @@ def _serve(out, mav_port, dev_port):
     )
 
 
-def _fly(mav_port, dev_port, out):
+def _fly(mav_port, dev_port, out, *extra):
     return subprocess.Popen(
         _qr01(
             "fly",
@@ -59,6 +62,7 @@ def _fly(mav_port, dev_port, out):
             "--planes",
             PLANES,
             "--json",
+            *extra,
         ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -66,12 +70,16 @@ def _fly(mav_port, dev_port, out):
     )
 
 
-def test_serve_and_fly_land_on_a_slope(tmp_path):
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_serve_and_fly_land_on_a_slope(tmp_path, signed):
     mav, dev = free_udp_port(), free_udp_port()
-    server = _serve(tmp_path, mav, dev)
+    extra = []
+    if signed:  # both ends with one MAVLink 2 key, as qr01 fly and a provisioned PX4
+        extra = ["--signing-key", str(write_key(tmp_path / "mavlink.key", bytes(range(32))))]
+    server = _serve(tmp_path, mav, dev, *extra)
     try:
         time.sleep(1.0)
-        fly = _fly(mav, dev, tmp_path / "fly")
+        fly = _fly(mav, dev, tmp_path / "fly", *extra)
         out, err = fly.communicate(timeout=120)
         assert fly.returncode == 0, err
         report = json.loads(out)
@@ -104,6 +112,11 @@ def test_serve_and_fly_land_on_a_slope(tmp_path):
     assert o["landed"] and o["pads_in_contact"] == [True, True] and o["tilt_at_rest_deg"] < 5
     assert abs(o["est_slope_deg"] - 15.0) < 2.0
     assert summary["success"] is True
+    # every message each end took was signed with the key; nothing was refused
+    for link in (flown["link"], summary["link"]):
+        assert link["signed"] is signed
+        if signed:
+            assert link["signed_ok"] > 100 and link["refused"] == {}
 
 
 def test_fly_aborts_when_the_link_is_lost(tmp_path):

@@ -27,10 +27,14 @@ POS_YAW = 8 | 16 | 32 | 64 | 128 | 256 | 2048
 class Client:
     """A ground station on ``udpin:127.0.0.1:PORT`` (system 255, component 190)."""
 
-    def __init__(self, port: int, sysid: int = 255, compid: int = 190):
+    def __init__(
+        self, port: int, sysid: int = 255, compid: int = 190, key: bytes | None = None
+    ):
         self.conn = mavutil.mavlink_connection(
             f"udpin:127.0.0.1:{port}", source_system=sysid, source_component=compid
         )
+        if key is not None:  # sign as a key holder would; signed replies are checked
+            self.conn.setup_signing(key, sign_outgoing=True)
         self.latest: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.acks: list[Any] = []
@@ -137,11 +141,12 @@ class Client:
 
 @contextmanager
 def served(
-    cfg, speed: float = 4.0, planes: tuple = (), **kw: Any
+    cfg, speed: float = 4.0, planes: tuple = (), client_key: bytes | None = None, **kw: Any
 ) -> Iterator[tuple[Px4SimServer, Client]]:
-    """A server in a thread (sending to a fresh loopback port) and a client there."""
+    """A server in a thread (sending to a fresh loopback port) and a client there (signing
+    with ``client_key`` if given)."""
     mav, dev = free_udp_port(), free_udp_port()
-    client = Client(mav)
+    client = Client(mav, key=client_key)
     server = Px4SimServer(
         cfg,
         Scenario(planes=()),

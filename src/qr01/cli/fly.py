@@ -40,6 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="pi: VL53L5CX + PWM servo; sim: the devices of qr01 sim serve",
     )
     parser.add_argument("--devices-port", type=port, default=DEVICES_PORT)
+    parser.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        help="MAVLink 2 signing key shared with PX4 (64 hex characters, mode 0600); "
+        "unsigned messages are then refused",
+    )
     add_planes_flags(parser)
     parser.add_argument("--connect-timeout-s", type=seconds, default=30.0)
     parser.add_argument("--max-time-s", type=seconds, default=1800.0)
@@ -64,19 +71,23 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     from qr01.hw.devices import HardwareError
     from qr01.hw.fly import fly
     from qr01.hw.mavlink_link import LinkError, MavlinkVehicle
+    from qr01.hw.signing import SigningKeyError, read_key
     from qr01.log.mcap_log import McapRecorder
     from qr01.world import ScenarioError
 
     try:
         planes = planes_from_args(args)
+        key = None if args.signing_key is None else read_key(args.signing_key)
         tof, servo = _devices(args, cfg)
-    except (ScenarioError, HardwareError) as err:
+    except (ScenarioError, HardwareError, SigningKeyError) as err:
         return error(str(err))
     try:
         out = prepare_run_folder(args.out or default_run_folder("fly-"))
     except RunFolderError as err:
         return error(str(err))
-    link = MavlinkVehicle(args.connect, telemetry_timeout_s=cfg.mission.link_loss_timeout_s)
+    link = MavlinkVehicle(
+        args.connect, telemetry_timeout_s=cfg.mission.link_loss_timeout_s, signing_key=key
+    )
     try:
         link.wait_for_autopilot(args.connect_timeout_s)
         console.print(f"PX4 found on {args.connect}; flying {len(planes)} target(s)")

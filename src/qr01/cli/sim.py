@@ -40,6 +40,7 @@ ONLY_FOR = {
     "--allow-network": ("allow_network", "px4"),
     "--airframe": ("airframe", "px4"),
     "--boot-timeout-s": ("boot_timeout_s", "px4"),
+    "--signing-key": ("signing_key", "serve"),
     "--id": ("id", "airframe"),
     "--model": ("model", "airframe"),
 }
@@ -109,6 +110,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="px4: wall time PX4 has to connect (default 60)",
     )
     parser.add_argument("--no-plots", action="store_true", help="px4: skip the PNG figures")
+    parser.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        help="serve: MAVLink 2 signing key (64 hex characters, mode 0600), as PX4 with a "
+        "provisioned key: unsigned messages are refused",
+    )
     parser.add_argument("--id", type=int, default=None, help="airframe: SYS_AUTOSTART (10250)")
     parser.add_argument("--model", default=None, help="airframe: PX4_SIM_MODEL name (qr01_qav250)")
 
@@ -131,12 +139,14 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
 
 def serve(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     """``qr01 sim serve``: exit 0 when the session ended and every landing succeeded."""
+    from qr01.hw.signing import SigningKeyError, read_key
     from qr01.log.store import write_json
     from qr01.sim.serve import Px4SimServer
     from qr01.world import ScenarioError
 
     try:
         scenario = scenario_from_args(args)
+        key = None if args.signing_key is None else read_key(args.signing_key)
         server = Px4SimServer(
             cfg,
             scenario,
@@ -144,8 +154,9 @@ def serve(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             args.devices_port or DEVICES_PORT,
             args.speed,
             gear=args.gear,
+            signing_key=key,
         )
-    except (ScenarioError, ValueError, OSError) as err:
+    except (ScenarioError, SigningKeyError, ValueError, OSError) as err:
         return error(str(err))
     mavlink = args.mavlink or SERVE_URL
     console.print(

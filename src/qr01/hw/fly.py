@@ -114,6 +114,7 @@ def fly(
         source="fly",
         aborted=aborted,
         events=events,
+        link=getattr(link, "link_report", None),
     )
     notify(observers, "on_finish", result)
     return result

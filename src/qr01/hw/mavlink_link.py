@@ -19,6 +19,7 @@ import select
 import socket
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +33,7 @@ from qr01.hw.frames import (
     quat_ned_frd_to_enu_flu,
     yaw_enu_to_ned,
 )
+from qr01.hw.signing import SignedLink, log
 from qr01.ports import Odometry
 
 PX4_MAIN_MODE_OFFBOARD = 6
@@ -63,8 +65,9 @@ def exclusive_loopback(conn: Any) -> None:
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
     if getattr(conn, "udp_server", False):
         return
-    if sock.getsockname()[1] == 0:  # not bound yet: the first send would bind 0.0.0.0
-        sock.bind(("127.0.0.1", 0))
+    dest = getattr(conn, "destination_addr", ("127.0.0.1", 0))[0]
+    if sock.getsockname()[1] == 0 and (dest.startswith("127.") or dest == "localhost"):
+        sock.bind(("127.0.0.1", 0))  # not bound yet: the first send would bind 0.0.0.0
 
 
 class LinkError(RuntimeError):
@@ -142,6 +145,10 @@ class MavlinkVehicle:
         No LOCAL_POSITION_NED for this long, after the first, means the link is lost too: PX4
         streams it at 30-50 Hz, so a dead link shows in well under a second (heartbeats come
         at 1 Hz only).
+    signing_key : bytes, optional
+        MAVLink 2 signing key shared with the autopilot (:mod:`qr01.hw.signing`): everything
+        sent is signed and every unsigned or wrongly signed message is refused and counted
+        (:attr:`link_report`). None: an unsigned link, as PX4's default.
     """
 
     def __init__(
@@ -150,6 +157,7 @@ class MavlinkVehicle:
         stream_hz: float = 20.0,
         heartbeat_timeout_s: float = 3.0,
         telemetry_timeout_s: float = 0.5,
+        signing_key: bytes | None = None,
     ):
         if stream_hz < 10.0:
             raise ValueError(f"stream_hz must be >= 10 (PX4 offboard rule), got {stream_hz}")
@@ -163,6 +171,8 @@ class MavlinkVehicle:
             url, source_system=COMPANION_SYSID, source_component=COMPANION_COMPID
         )
         exclusive_loopback(self.conn)
+        self.signed = None if signing_key is None else SignedLink(self.conn, signing_key)
+        self.foreign: Counter[str] = Counter()  # messages from other systems, by kind
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
         self.telemetry_timeout_s = telemetry_timeout_s
         self.error: str | None = None  # a thread that died, and why
@@ -228,6 +238,8 @@ class MavlinkVehicle:
         if kind == "HEARTBEAT" and self._target is None and self._is_autopilot(msg, m):
             self._target = src  # the first autopilot heard is the one we fly
         if src != self._target:
+            if kind != "BAD_DATA" and self._target is not None:
+                self._note_foreign(kind, src)
             return
         s = self.state
         if kind == "HEARTBEAT":
@@ -255,6 +267,17 @@ class MavlinkVehicle:
             self._texts = [*self._texts[-9:], (time.monotonic(), str(msg.text))]
         elif kind == "COMMAND_ACK" and self._for_us(msg):
             self._acks.setdefault(msg.command, []).append((time.monotonic(), msg.result))
+
+    def _note_foreign(self, kind: str, src: tuple[int, int]) -> None:
+        """Count (and log, first time per source) a message from a system we do not fly with;
+        the table is bounded so that a sender cycling ids cannot grow it."""
+        key = f"{kind} from {src[0]}:{src[1]}"
+        if key not in self.foreign:
+            if len(self.foreign) >= 64:
+                key = "other"
+            elif not any(k.endswith(key[len(kind) :]) for k in self.foreign):
+                log.warning("ignoring MAVLink %s from system %d component %d", kind, *src)
+        self.foreign[key] += 1
 
     @staticmethod
     def _is_autopilot(msg: Any, m: Any) -> bool:
@@ -348,6 +371,16 @@ class MavlinkVehicle:
         if now - s.last_heartbeat > self.heartbeat_timeout_s:
             return "link lost: no autopilot heartbeat"
         return None
+
+    @property
+    def link_report(self) -> dict[str, Any]:
+        """What the link refused or ignored, for the run's summary: signing counts (if
+        signed), and messages from systems other than the chosen autopilot."""
+        out: dict[str, Any] = {"signed": self.signed is not None}
+        if self.signed is not None:
+            out |= self.signed.counts
+        out["ignored_other_systems"] = dict(self.foreign)
+        return out
 
     @property
     def armed(self) -> bool:

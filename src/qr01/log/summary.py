@@ -306,6 +306,7 @@ def build_summary(
     aborted: str | None = None,
     events: Sequence[dict[str, Any]] = (),
     localization: dict[str, Any] | None = None,
+    link: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The ``summary.json`` / ``--json`` object of every run.
 
@@ -331,9 +332,14 @@ def build_summary(
     localization : dict, optional
         What the vehicle flew on when it was not the truth (simulation's estimator: mode,
         camera frames and poses, fused and rejected samples); the key is left out otherwise.
+    link : dict, optional
+        What the MAVLink link refused or ignored (``qr01 fly``: signing counts, messages from
+        other systems); left out when there is no link.
     """
     rtf = sim_time_s / wall_time_s if wall_time_s > 0 else None
     extra = {} if localization is None else {"localization": localization}
+    if link is not None:
+        extra["link"] = link
     return {
         "landings": [asdict(o) for o in landings],
         "success": run_success(landings) and aborted is None,
@@ -367,6 +373,7 @@ class RunResult:
     aborted: str | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
     localization: dict[str, Any] | None = None
+    link: dict[str, Any] | None = None
 
     @property
     def real_time_factor(self) -> float:
@@ -392,4 +399,5 @@ class RunResult:
             aborted=self.aborted,
             events=self.events,
             localization=self.localization,
+            link=self.link,
         )

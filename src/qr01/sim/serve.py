@@ -60,8 +60,10 @@ from qr01.hw.mavlink_link import (
     PX4_SUB_MODE_AUTO_LOITER,
     PX4_SUB_MODE_AUTO_RTL,
     SERVE_URL,
+    exclusive_loopback,
     px4_custom_mode,
 )
+from qr01.hw.signing import SignedLink
 from qr01.log.summary import build_summary
 from qr01.ports import PositionSetpoint
 from qr01.sim import px4_params
@@ -152,6 +154,10 @@ class Px4SimServer:
         No MAVLink from the client for this long (wall s) counts as the client gone (default:
         ``cfg.serve.client_lost_s``, PX4's COM_DL_LOSS_T).
     gear : str, optional
+    signing_key : bytes, optional
+        MAVLink 2 signing key, as PX4 with a provisioned key: everything sent is signed, and
+        messages not signed with it are refused (PX4's unsigned exceptions aside). None: no
+        key until a client provisions one with SETUP_SIGNING, as PX4.
     """
 
     def __init__(
@@ -163,6 +169,7 @@ class Px4SimServer:
         speed: float = 1.0,
         client_timeout_s: float | None = None,
         gear: str | None = None,
+        signing_key: bytes | None = None,
     ):
         if not (0.1 <= speed <= 20.0):
             raise ValueError(f"speed must be in [0.1, 20], got {speed}")
@@ -179,6 +186,8 @@ class Px4SimServer:
             url, source_system=PX4_SYSID, source_component=PX4_COMPID
         )
         self.conn.mav.robust_parsing = True  # bad bytes are BAD_DATA, never an exception
+        exclusive_loopback(self.conn)  # replies come to 127.0.0.1 only, not every interface
+        self.signed = None if signing_key is None else SignedLink(self.conn, signing_key)
         self.devices = DeviceServer(_GuardedServo(self.sim), devices_port, len(scenario.planes))
         self._origin = np.asarray(cfg.serve.local_origin_m, dtype=float)
         self._home_world = np.asarray(self.sim.odometry().position_m, dtype=float)
@@ -316,7 +325,20 @@ class Px4SimServer:
             self._ftp_nak(msg)
         elif kind in ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE") and self._for_us(msg):
             self._statustext("manual control not supported", self.m.MAV_SEVERITY_WARNING)
+        elif kind == "SETUP_SIGNING" and self._for_us(msg):
+            self._setup_signing(bytes(msg.secret_key))
 
+    def _setup_signing(self, key: bytes) -> None:
+        """PX4's SETUP_SIGNING rule: unsigned it provisions a first key; once a key is set it
+        arrives only signed (anything else was refused before here) and replaces the key, or
+        with an all-zero key turns signing off."""
+        if not any(key):
+            if self.signed is not None:
+                self.conn.disable_signing()
+                self.conn.mav.robust_parsing = True
+                self.signed = None
+            return
+        self.signed = SignedLink(self.conn, key)
     def _ftp_nak(self, msg: Any) -> None:
         """FTP is not served (not announced in AUTOPILOT_VERSION): NAK every request."""
         req = bytes(msg.payload)
@@ -783,7 +805,15 @@ class Px4SimServer:
             sim_time_s=self.sim.time_s,
             wall_time_s=time.monotonic() - self._t0_wall,
             interrupted=self._stop,
+            link=self.link_report(),
         )
+
+    def link_report(self) -> dict[str, Any]:
+        """What the MAVLink side refused: signing counts, undecodable messages."""
+        out: dict[str, Any] = {"signed": self.signed is not None}
+        if self.signed is not None:
+            out |= self.signed.counts
+        return out | {"messages_in": self.messages_in, "bad_messages": self.bad_messages}
 
     def close(self) -> None:
         self.conn.close()
