@@ -251,6 +251,13 @@ class SimConfig(_Section):
     joint_armature_kgm2: float = Field(1e-5, ge=0.0, le=1.0)
     ground_friction: float = Field(1.0, gt=0.0, le=5.0)
     plane_friction: float = Field(1.0, gt=0.0, le=5.0)
+    max_wall_s: float = Field(
+        900.0,
+        gt=0.0,
+        le=86400.0,
+        description="Wall-clock limit of one in-process run (s): a run that stops making "
+        "progress ends as aborted instead of hanging a campaign.",
+    )
 
 
 class LegControlConfig(_Section):

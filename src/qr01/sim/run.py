@@ -108,7 +108,9 @@ def run_mission(
         For an unknown mode or a scenario whose tag map would not fit the tag family.
 
     An interrupt (Ctrl-C) ends the loop cleanly: the result holds what was flown, with
-    ``interrupted`` set, so the caller can still write it.
+    ``interrupted`` set, so the caller can still write it. A run whose physics goes unstable
+    (MuJoCo resets it) or that exceeds ``sim.max_wall_s`` of wall time ends with ``aborted``
+    saying so, never as a hang.
     """
     check_mode(localization)
     sim, nav = _simulator(cfg, scenario, gear, localization)
@@ -125,10 +127,13 @@ def run_mission(
     info = RunInfo(sim.time_s, sim.gear, scenario.seed, scenario.planes, sim.vehicle_parts(), sim)
     notify(observers, "on_start", info)
     wall0 = time.perf_counter()
-    interrupted = False
+    interrupted, aborted = False, None
     try:
         while not node.done and sim.time_s < budget:
             t = sim.time_s
+            aborted = _stalled(sim, t, wall0, cfg.sim.max_wall_s)
+            if aborted is not None:
+                break
             t0 = time.perf_counter()
             if nav is not None:
                 nav.step(t, autopilot.landed)
@@ -162,12 +167,32 @@ def run_mission(
     wall = time.perf_counter() - wall0
     landings = judge.outcomes(cfg, scenario.planes, node.mission.s.attempts)
     result = RunResult(
-        landings, sim.time_s, wall, series.arrays(), sim.gear, scenario.seed, split, interrupted
+        landings,
+        sim.time_s,
+        wall,
+        series.arrays(),
+        sim.gear,
+        scenario.seed,
+        split,
+        interrupted,
+        aborted=aborted,
     )
     if nav is not None:
         result.localization = nav.summary()
     notify(observers, "on_finish", result)
     return result
+
+
+def _stalled(sim: Simulator, t: float, wall0: float, max_wall_s: float) -> str | None:
+    """Why the loop must stop although the mission is not over: MuJoCo found the physics
+    unstable (it resets the state, so the clock would never reach the budget), or the run took
+    more than ``max_wall_s`` of wall time."""
+    bad = sim.instability()
+    if bad is not None:
+        return f"physics unstable at t = {t:.3f} s: {bad}"
+    if time.perf_counter() - wall0 > max_wall_s:
+        return f"wall-clock limit sim.max_wall_s = {max_wall_s:g} s reached at t = {t:.1f} s"
+    return None
 
 
 def _simulator(

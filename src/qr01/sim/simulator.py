@@ -235,6 +235,20 @@ class Simulator:
         mujoco.mj_step(self.model, self.data, nstep=n)
         self._steps += n
 
+    def instability(self) -> str | None:
+        """What MuJoCo found unstable so far (it then resets the state and the clock), or
+        None: a NaN, infinite or huge position, velocity or acceleration."""
+        w = mujoco.mjtWarning
+        for kind, what in (
+            (w.mjWARN_BADQPOS, "position"),
+            (w.mjWARN_BADQVEL, "velocity"),
+            (w.mjWARN_BADQACC, "acceleration"),
+        ):
+            stat = self.data.warning[kind]
+            if stat.number:
+                return f"NaN, Inf or huge {what} at degree of freedom {stat.lastinfo}"
+        return None
+
     # ------------------------------------------------------------------ outputs
     @property
     def time_s(self) -> float:
