@@ -199,8 +199,9 @@ def test_sea_level_pressure(cfg):
 
 
 def test_known_rotation_shows_in_gyro_and_mag(session, quiet):
-    """Tilted, yawed and spinning in the air: the first HIL_SENSOR carries the body rates in
-    FRD and the Earth field rotated into FRD (independent rotation maths: scipy)."""
+    """Tilted, yawed and spinning in the air: the first HIL_SENSOR carries the Earth field
+    rotated into FRD, the next the body rates over the tick in FRD, and free fall
+    (independent rotation maths: scipy)."""
     bridge, peer = session()
     rot = Rotation.from_euler("ZYX", [30.0, 20.0, -15.0], degrees=True)  # ENU <- FLU
     x, y, z, w = rot.as_quat()
@@ -210,8 +211,6 @@ def test_known_rotation_shows_in_gyro_and_mag(session, quiet):
     root.qvel[:] = [0.0, 0.0, 0.0, *omega_flu]  # free joint: angular velocity in the body
     bridge.step_once()
     first = peer.sensors[0]
-    gyro = np.array([first.xgyro, first.ygyro, first.zgyro])
-    assert gyro == pytest.approx([0.3, 0.2, -0.5], abs=1e-6)  # float32 fields
     px4 = quiet.px4
     d, i = math.radians(px4.mag_declination_deg), math.radians(px4.mag_inclination_deg)
     f = px4.mag_strength_gauss
@@ -219,7 +218,12 @@ def test_known_rotation_shows_in_gyro_and_mag(session, quiet):
     r_ned_frd = ENU_FROM_NED @ rot.as_matrix() @ FLU_FROM_FRD
     mag = np.array([first.xmag, first.ymag, first.zmag])
     assert mag == pytest.approx(r_ned_frd.T @ m_ned, abs=1e-6)
-    acc = np.array([first.xacc, first.yacc, first.zacc])
+    bridge.step_once()  # the IMU reads the deltas of a tick: the second sample has one
+    second = peer.sensors[1]
+    gyro = np.array([second.xgyro, second.ygyro, second.zgyro])
+    # the mean rate over 4 ms of free rotation (gyroscopic coupling changes it by < 1e-3)
+    assert gyro == pytest.approx([0.3, 0.2, -0.5], abs=2e-3)
+    acc = np.array([second.xacc, second.yacc, second.zacc])
     assert np.linalg.norm(acc) < 0.5  # free fall: specific force ~ 0 (drag, rotation only)
 
 

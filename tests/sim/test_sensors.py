@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -152,3 +153,41 @@ def test_gps_off_is_exact(cfg: VehicleConfig):
     assert (fix.lat_deg, fix.lon_deg, fix.alt_m) == (47.397742, 8.545594, 488.0)
     assert fix.vel_ned_mps.tolist() == [2.0, 1.0, 0.5]  # ENU (1, 2, -0.5) -> NED
     assert fix.course_deg == pytest.approx(math.degrees(math.atan2(1.0, 2.0)))
+
+
+def test_the_imu_integrates_to_the_simulated_velocity_while_the_legs_swing(cfg):
+    """The IMU of the PX4 bridge and of the in-process estimator (TrajectoryImu): hovering
+    while the linkage gear swings its legs, the specific force it reports, rotated to the world
+    and with gravity added back, integrates to the base's velocity change (what an EKF does
+    with it). MuJoCo's accelerometer of the same run reads the acceleration at the tick's end
+    instead: measured here 0.14 m/s^2 off the tick's mean (median), 2.0 (p95) and 250 (max, at
+    the servo's reversals), which PX4 would take as the whole 4 ms."""
+    from qr01.geometry import GRAVITY_MPS2, quat_to_matrix
+    from qr01.hw.frames import frd_to_flu
+    from qr01.sim.sensors import TrajectoryImu
+    from qr01.sim.simulator import Simulator, airframe_of
+    from qr01.world import Scenario
+
+    sim = Simulator(cfg, Scenario(planes=()), "linkage")
+    sim.reset(position_m=(0.0, 0.0, 2.0))
+    hover = airframe_of(sim).mass_kg * GRAVITY_MPS2 / 4
+    imu, dt, n = TrajectoryImu(), 2 * sim.timestep_s, 150
+    accel = sim.data.sensor("accel").data
+    _, v0, q, _ = sim.state_lists()
+    imu.sample(v0, q, dt)
+    dv_imu, dv_mujoco = np.zeros(3), np.zeros(3)
+    for k in range(n):
+        sim.set_servo_target(0.5 if (k // 25) % 2 else -0.5)  # swing every 50 ms
+        sim.set_rotor_thrusts([hover] * 4)
+        R0 = quat_to_matrix(sim.state_lists()[2])
+        sim.step(2)
+        _, v, q, _ = sim.state_lists()
+        f_frd, _ = imu.sample(v, q, dt)
+        g = np.array([0.0, 0.0, GRAVITY_MPS2])
+        dv_imu += (R0 @ frd_to_flu(f_frd) - g) * dt
+        mujoco.mj_forward(sim.model, sim.data)
+        dv_mujoco += (quat_to_matrix(q) @ accel - g) * dt
+    truth = np.asarray(sim.state_lists()[1]) - np.asarray(v0)
+    assert abs(sim.servo_angle_rad) > 0.1  # the legs did swing
+    assert np.linalg.norm(dv_imu - truth) < 1e-9
+    print("MuJoCo accelerometer integrated, error (m/s):", np.linalg.norm(dv_mujoco - truth))

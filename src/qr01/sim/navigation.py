@@ -35,10 +35,17 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.control.estimator import Estimator
-from qr01.geometry import GRAVITY_MPS2, quat_conj, quat_mul, quat_rotate, quat_to_rotvec
-from qr01.hw.frames import flu_to_frd, frd_to_flu, ned_to_enu
+from qr01.geometry import GRAVITY_MPS2
+from qr01.hw.frames import frd_to_flu, ned_to_enu
 from qr01.ports import Odometry
-from qr01.sim.sensors import EARTH_RADIUS_M, BaroModel, GpsModel, ImuModel, MagModel
+from qr01.sim.sensors import (
+    EARTH_RADIUS_M,
+    BaroModel,
+    GpsModel,
+    ImuModel,
+    MagModel,
+    TrajectoryImu,
+)
 from qr01.sim.vision import (
     LocalizationError,
     MapPlacement,
@@ -197,7 +204,7 @@ class Navigation:
             "rest": _Every(ZERO_VELOCITY_HZ),
         }
         self._base = sim.data.body("base")
-        self._prev: tuple[tuple[float, ...], tuple[float, ...]] = ((1.0, 0.0, 0.0, 0.0), (0.0,) * 3)
+        self.trajectory_imu = TrajectoryImu()
         self.last_fix: VisionFix | None = None
         self.fixes = 0
         self.fixes_valid = 0
@@ -213,27 +220,10 @@ class Navigation:
     def _imu(
         self, vel: list[float], quat: list[float]
     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """The IMU sample of the tick just simulated, as PX4 consumes it: delta angle and delta
-        velocity over the tick (here divided by its length), from the simulated trajectory,
-        plus the IMU model's noise and bias. (MuJoCo's own accelerometer reads the explicit
-        acceleration at one physics step, which ``implicitfast`` does not integrate exactly
-        when the stiff leg actuators move: up to 2 m/s^2 off while the legs swing.)
-
-        Body FLU: specific force (m/s^2) in the attitude at the tick's start, rates (rad/s).
-        """
-        q0, v0 = self._prev
-        dt = self.dt
-        q1 = (quat[0], quat[1], quat[2], quat[3])
-        rate = quat_to_rotvec(quat_mul(quat_conj(q0), q1))
-        a_world = (
-            (vel[0] - v0[0]) / dt,
-            (vel[1] - v0[1]) / dt,
-            (vel[2] - v0[2]) / dt + GRAVITY_MPS2,
-        )
-        f = quat_rotate(quat_conj(q0), a_world)
-        self._prev = (q1, (vel[0], vel[1], vel[2]))
-        frd = flu_to_frd(np.array([f, [c / dt for c in rate]]).T)  # columns: accel, gyro
-        acc, gyr = self.imu.measure(frd[:, 0], frd[:, 1], dt)
+        """The IMU sample of the tick just simulated (:class:`~qr01.sim.sensors.TrajectoryImu`)
+        plus the IMU model's noise and bias. Body FLU: specific force (m/s^2), rates (rad/s)."""
+        f_frd, w_frd = self.trajectory_imu.sample(vel, quat, self.dt)
+        acc, gyr = self.imu.measure(f_frd, w_frd, self.dt)
         (a0, g0), (a1, g1), (a2, g2) = frd_to_flu(np.column_stack([acc, gyr])).tolist()
         return (a0, a1, a2), (g0, g1, g2)
 
@@ -245,7 +235,7 @@ class Navigation:
         est = self.estimator
         if not est.initialized:
             self._initialize(t, pos)
-            self._prev = ((quat[0], quat[1], quat[2], quat[3]), (vel[0], vel[1], vel[2]))
+            self.trajectory_imu.sample(vel, quat, self.dt)  # the deltas start here
         else:
             acc, gyr = self._imu(vel, quat)
             est.predict(self.dt, acc, gyr)

@@ -60,7 +60,14 @@ from qr01.sim.device_server import DeviceServer
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import RAY_GEOMGROUP
 from qr01.sim.px4_airframe import command_to_thrust_n
-from qr01.sim.sensors import BaroModel, GpsModel, ImuModel, MagModel, enu_to_geodetic
+from qr01.sim.sensors import (
+    BaroModel,
+    GpsModel,
+    ImuModel,
+    MagModel,
+    TrajectoryImu,
+    enu_to_geodetic,
+)
 from qr01.sim.simulator import Simulator
 from qr01.world import Scenario
 
@@ -298,8 +305,7 @@ class Px4Bridge:
         self._last_baro = self.baro.measure(px4.home_alt_m, self.dt_s)
         self._mag_last_us = self._baro_last_us = 0
         d = self.sim.data
-        self._accel = d.sensor("accel").data
-        self._gyro = d.sensor("gyro").data
+        self.trajectory_imu = TrajectoryImu()
         self._base = d.body("base")
         self._tof_site = d.site("tof")
         self._base_id = self.sim.model.body("base").id
@@ -420,8 +426,11 @@ class Px4Bridge:
 
     def _send_sensors(self, t_us: int, tof_due: bool) -> tuple[int, bool]:
         m, d = self.sim.model, self.sim.data
-        mujoco.mj_forward(m, d)  # sensors at this instant, not at the last step's start
-        accel, gyro = self.imu.measure(flu_to_frd(self._accel), flu_to_frd(self._gyro), self.dt_s)
+        mujoco.mj_forward(m, d)  # positions at this instant, not at the last step's start
+        pos, vel, quat, rate = self.sim.state_lists()
+        # the tick's delta velocity and angle, as in the in-process estimator (not MuJoCo's
+        # accelerometer: see TrajectoryImu)
+        accel, gyro = self.imu.measure(*self.trajectory_imu.sample(vel, quat, self.dt_s), self.dt_s)
         fields = FIELDS_ACCEL | FIELDS_GYRO
         rot = self._base.xmat.reshape(3, 3)
         if self._rates["mag"].due(t_us):
@@ -451,7 +460,6 @@ class Px4Bridge:
             fields,
             0,
         )
-        pos, vel, quat, rate = self.sim.state_lists()
         self.gps.propagate(self.dt_s)
         gps = False
         if ok and self._rates["gps"].due(t_us):

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from qr01.config.schema import Px4Config, Px4SensorNoise
+from qr01.geometry import GRAVITY_MPS2, quat_conj, quat_mul, quat_rotate, quat_to_rotvec
 from qr01.hw.frames import ENU_FROM_NED, enu_to_ned, flu_to_frd
 
 # PX4's own Earth radius (lib/geo, CONSTANTS_RADIUS_OF_EARTH), so PX4's local frame projects
@@ -92,6 +93,52 @@ class GaussMarkovBias:
 
 
 # ------------------------------------------------------------------------------ IMU
+
+
+class TrajectoryImu:
+    """The true IMU sample of a period from the simulated trajectory, as PX4 consumes one:
+    delta velocity and delta angle over the period, divided by its length.
+
+    MuJoCo's own accelerometer reads the acceleration of one physics step, which
+    ``implicitfast`` does not integrate exactly while the stiff leg actuators move: up to
+    2.4 m/s^2 off the velocity change while the legs swing, which an EKF integrates into a
+    velocity error. The deltas integrate back to the simulated velocity exactly. The IMU sits
+    at the body origin (the model's ``imu`` site).
+    """
+
+    def __init__(self) -> None:
+        self._prev: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+
+    def sample(
+        self, vel: list[float], quat: list[float], dt: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(specific force, rates) over the period that ends now, body FRD.
+
+        Parameters
+        ----------
+        vel : list of 3 floats
+            Body origin velocity now, world ENU (m/s).
+        quat : list of 4 floats
+            World-from-body attitude now (w, x, y, z).
+        dt : float
+            The period (s); the first call (no previous state) reads as at rest.
+
+        Returns
+        -------
+        specific_force_frd_mps2, rate_frd_radps : ndarray, shape (3,)
+            In the attitude at the period's start; at rest level (0, 0, -g).
+        """
+        q1, v1 = tuple(quat), tuple(vel)
+        q0, v0 = self._prev if self._prev is not None else (q1, v1)
+        self._prev = (q1, v1)
+        rate = quat_to_rotvec(quat_mul(quat_conj(q0), q1))
+        a_world = (
+            (v1[0] - v0[0]) / dt,
+            (v1[1] - v0[1]) / dt,
+            (v1[2] - v0[2]) / dt + GRAVITY_MPS2,
+        )
+        f = quat_rotate(quat_conj(q0), a_world)
+        return flu_to_frd(np.asarray(f)), flu_to_frd(np.asarray(rate) / dt)
 
 
 class ImuModel:
