@@ -331,3 +331,53 @@ def test_same_seed_same_readings(cfg):
 
     a, b = readings(), readings()
     assert a == b and len({r[0] for r in a}) > 10  # noisy, and reproducible
+
+
+# ------------------------------------------------------------------------------ vision
+def _odometry(peer: FakePx4) -> list:
+    return [m for m in peer.other if m.get_type() == "ODOMETRY"]
+
+
+def test_vision_poses_reach_px4_as_odometry_in_its_local_frame(session, quiet):
+    """localization="vision-model": ODOMETRY at the camera rate, local NED with the start as
+    origin, estimator type VISION (what simulator_mavlink hands to EKF2 as visual odometry);
+    the known start pose while the camera is too low to see whole tags, the model's fix from
+    the air. Frames checked with scipy, apart from qr01's own frame maps."""
+    bridge, peer = session(localization="vision-model")
+    start = np.asarray(bridge.sim.state_lists()[0])
+    _run(bridge, 0.5)
+    on_ground = _odometry(peer)
+    assert 13 <= len(on_ground) <= 17  # 30 Hz for 0.5 s
+    e = quiet.estimator
+    for m in on_ground:
+        assert m.frame_id == mavlink.MAV_FRAME_LOCAL_NED
+        assert m.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
+        assert m.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VISION
+        assert [m.x, m.y, m.z] == pytest.approx([0.0, 0.0, 0.0], abs=1e-6)
+        assert m.pose_covariance[0] == pytest.approx(e.ev_pos_noise_m**2, rel=1e-5)
+        # level, facing east (ENU yaw 0): yaw 90 deg in NED
+        ypr = Rotation.from_quat([*m.q[1:], m.q[0]]).as_euler("ZYX", degrees=True)
+        assert ypr == pytest.approx([90.0, 0.0, 0.0], abs=1e-3)
+    root = bridge.sim.data.joint("root")
+    root.qpos[:3] = [0.3, -0.2, 1.8]  # up in the air over the map: real fixes
+    n = len(on_ground)
+    _run(bridge, 0.4)
+    aloft = _odometry(peer)[n:]
+    assert len(aloft) >= 8
+    truth = np.asarray(bridge.sim.state_lists()[0]) - start
+    last = aloft[-1]
+    # NED from ENU by hand: x north = y east-north..., z down
+    assert [last.x, last.y, last.z] == pytest.approx([truth[1], truth[0], -truth[2]], abs=0.15)
+    assert bridge.summary()["bridge"]["vision_msgs"] >= 8
+    assert bridge.summary()["bridge"]["vision_start_pose_msgs"] == n
+
+
+def test_gps_mode_sends_no_vision(session):
+    bridge, peer = session()
+    _run(bridge, 0.3)
+    assert _odometry(peer) == [] and peer.gps
+
+
+def test_unknown_localization_is_refused(quiet):
+    with pytest.raises(ValueError, match="localization must be one of gps, vision-model"):
+        Px4Bridge(quiet, Scenario(planes=()), port=0, devices_port=None, localization="uwb")

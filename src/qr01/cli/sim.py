@@ -31,7 +31,7 @@ from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.mavlink_link import SERVE_URL
 
 ACTIONS = ("serve", "px4", "airframe")
-#: flags that only one action takes: flag -> (dest, action)
+#: flags that only some actions take: flag -> (dest, action or tuple of actions)
 ONLY_FOR = {
     "--mavlink": ("mavlink", "serve"),
     "--devices-port": ("devices_port", "serve"),
@@ -41,6 +41,7 @@ ONLY_FOR = {
     "--airframe": ("airframe", "px4"),
     "--boot-timeout-s": ("boot_timeout_s", "px4"),
     "--signing-key": ("signing_key", "serve"),
+    "--localization": ("localization", ("px4", "airframe")),
     "--id": ("id", "airframe"),
     "--model": ("model", "airframe"),
 }
@@ -111,6 +112,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="px4: skip the PNG figures")
     parser.add_argument(
+        "--localization",
+        choices=("gps", "vision-model"),
+        default=None,
+        help="px4, airframe: what EKF2 fuses besides IMU and barometer: the simulated GPS "
+        "(default) or AprilTag poses from the error model as ODOMETRY",
+    )
+    parser.add_argument(
         "--signing-key",
         type=Path,
         default=None,
@@ -122,10 +130,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check_flags(args: argparse.Namespace) -> None:
-    for flag, (dest, action) in ONLY_FOR.items():
+    for flag, (dest, actions) in ONLY_FOR.items():
+        allowed = (actions,) if isinstance(actions, str) else actions
         value = getattr(args, dest)
-        if value not in (None, False) and args.action != action:
-            raise ValueError(f"{flag} is for `qr01 sim {action}`, not `qr01 sim {args.action}`")
+        if value not in (None, False) and args.action not in allowed:
+            which = " or ".join(f"`qr01 sim {a}`" for a in allowed)
+            raise ValueError(f"{flag} is for {which}, not `qr01 sim {args.action}`")
 
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
@@ -219,6 +229,7 @@ def px4(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             boot_timeout_s=boot,
             plots=not args.no_plots,
             log=lambda line: console.print(line, highlight=False),
+            localization=args.localization or "gps",
         )
     except Px4RunError as err:
         return error(str(err))
@@ -287,13 +298,17 @@ def airframe(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         return error("qr01 sim airframe needs --out DIR")
     try:
         script, env = write_airframe(
-            cfg, args.out, args.id or DEFAULT_AUTOSTART_ID, args.model or DEFAULT_MODEL_NAME
+            cfg,
+            args.out,
+            args.id or DEFAULT_AUTOSTART_ID,
+            args.model or DEFAULT_MODEL_NAME,
+            localization=args.localization or "gps",
         )
     except ValueError as err:
         return error(str(err))
     except OSError as err:
         return error(f"cannot write {args.out}: {err.strerror or err}")
-    params = airframe_params(cfg)
+    params = airframe_params(cfg, localization=args.localization or "gps")
     if args.json:
         dump_json(
             {

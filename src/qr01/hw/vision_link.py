@@ -222,6 +222,9 @@ def ekf2_vision_parameters(
         PX4 parameter name -> value: EV horizontal and vertical position and yaw
         (EKF2_EV_CTRL 11), reported noise floored by the params (EKF2_EV_NOISE_MD 0), no GNSS
         (EKF2_GPS_CTRL 0) and no magnetometer (EKF2_MAG_TYPE 5, None: yaw comes from vision).
+        EKF2_NOAID_TOUT at PX4's maximum, 10 s: over a plane the camera sees no tags (the
+        planes are plain), and with the default 5 s EKF2 declared the horizontal position
+        invalid during the final descent and PX4 blind-landed (real PX4 SITL, docs/px4.md).
     """
     from qr01.hw.frames import flu_to_frd
 
@@ -240,4 +243,5 @@ def ekf2_vision_parameters(
         "EKF2_HGT_REF": 3 if height_from_vision else 0,
         "EKF2_GPS_CTRL": 0,
         "EKF2_MAG_TYPE": 5,
+        "EKF2_NOAID_TOUT": 10_000_000,  # us
     }

@@ -151,7 +151,9 @@ def imu_offset_frd_m(air: Airframe, cfg: VehicleConfig) -> NDArray[np.float64]:
     return flu_to_frd(-com_flu)
 
 
-def airframe_params(cfg: VehicleConfig, air: Airframe | None = None) -> list[Px4Param]:
+def airframe_params(
+    cfg: VehicleConfig, air: Airframe | None = None, localization: str = "gps"
+) -> list[Px4Param]:
     """Every parameter of the QR01 airframe, in the order the airframe file lists them.
 
     Parameters
@@ -159,6 +161,11 @@ def airframe_params(cfg: VehicleConfig, air: Airframe | None = None) -> list[Px4
     cfg : VehicleConfig
     air : Airframe, optional
         Mass properties; default :func:`vehicle_airframe` of ``cfg``.
+    localization : {"gps", "vision-model"}
+        What EKF2 fuses for position: GNSS and the magnetometer (PX4's defaults), or the
+        AprilTag poses the bridge sends (:func:`qr01.hw.vision_link.ekf2_vision_parameters`:
+        EV position and yaw, no GNSS, no magnetometer; height still referenced to the
+        barometer, since the camera loses the map on a plane).
     """
     air = air or vehicle_airframe(cfg)
     p, ap = cfg.propulsion, cfg.autopilot
@@ -210,6 +217,17 @@ def airframe_params(cfg: VehicleConfig, air: Airframe | None = None) -> list[Px4
     out += [
         Px4Param(name, value, "PX4 airframe 4052_holybro_qav250") for name, value in QAV250_GAINS
     ]
+    if localization == "vision-model":
+        from qr01.hw.vision_link import ekf2_vision_parameters
+
+        com_flu = np.asarray(cfg.propulsion.rotors[0].position_body_m) - air.rotor_positions_m[0]
+        ev = ekf2_vision_parameters(cfg, com_flu, height_from_vision=False)
+        out += [
+            Px4Param(name, value, "AprilTag vision (QR01 [estimator])")
+            for name, value in ev.items()
+        ]
+    elif localization != "gps":
+        raise ValueError(f"localization must be 'gps' or 'vision-model', got {localization!r}")
     return out
 
 
@@ -258,8 +276,10 @@ def write_airframe(
     out_dir: Path,
     autostart_id: int = DEFAULT_AUTOSTART_ID,
     model_name: str = DEFAULT_MODEL_NAME,
+    localization: str = "gps",
 ) -> tuple[Path, Path]:
-    """Write ``<ID>_<model_name>`` (airframe script) and ``<model_name>.env`` into ``out_dir``.
+    """Write ``<ID>_<model_name>`` (airframe script) and ``<model_name>.env`` into ``out_dir``
+    (``localization``: see :func:`airframe_params`).
 
     Returns
     -------
@@ -270,7 +290,7 @@ def write_airframe(
         raise ValueError(f"autostart_id must be in [1, 99999], got {autostart_id}")
     if not model_name.replace("_", "").isalnum():
         raise ValueError(f"model_name must be letters, digits and '_', got {model_name!r}")
-    params = airframe_params(cfg)
+    params = airframe_params(cfg, localization=localization)
     out_dir.mkdir(parents=True, exist_ok=True)
     script = out_dir / f"{autostart_id}_{model_name}"
     script.write_text(airframe_script(cfg, params, model_name))

@@ -71,6 +71,8 @@ from qr01.sim.sensors import (
 from qr01.sim.simulator import Simulator
 from qr01.world import Scenario
 
+BRIDGE_LOCALIZATION = ("gps", "vision-model")
+VISION_SEED_TAG = 1  # the camera's noise stream, apart from the four sensors'
 SIMULATOR_TCP_PORT = 4560  # PX4: simulator_tcp_port = 4560 + px4_instance (px4-rc.mavlinksim)
 # HIL_SENSOR.fields_updated bits, as PX4's SimulatorMavlink.hpp SensorSource reads them
 FIELDS_ACCEL = 0b111
@@ -120,6 +122,8 @@ class BridgeStats:
         The tick during which PX4's first HIL_ACTUATOR_CONTROLS arrived; lockstep from the
         next one on.
     gps, mag, baro, state_quaternion, distance : int
+    vision_frames, vision, vision_start_pose : int
+        Camera frames (vision-model), poses sent, and start poses sent before take-off.
         Messages or fields sent.
     max_answer_wait_s, answer_wait_s : float
         Longest and total wall time a lockstep tick waited for PX4's answer (s).
@@ -136,6 +140,9 @@ class BridgeStats:
     actuator_msgs: int = 0
     first_answer_tick: int | None = None
     gps: int = 0
+    vision_frames: int = 0
+    vision: int = 0
+    vision_start_pose: int = 0
     mag: int = 0
     baro: int = 0
     state_quaternion: int = 0
@@ -241,6 +248,14 @@ class Px4Bridge:
     truth_hz : float or None
         Record MuJoCo's ground truth at this rate of simulated time (see
         :meth:`truth_series`); None: record nothing.
+    localization : {"gps", "vision-model"}
+        What PX4's EKF2 gets for position besides the IMU and barometer: the simulated GPS
+        (HIL_GPS), or AprilTag poses from the fitted error model at ``camera.rate_hz`` as
+        ODOMETRY (estimator type VISION) over this link, as Gazebo's vision plugin sent them.
+        The airframe must fuse them (``airframe_params(cfg, localization=...)``). Poses are
+        in PX4's local frame: the start pose is its origin, and until the first take-off,
+        while the camera is too low to see whole tags, the known start pose is sent instead
+        (the in-process estimator starts from it too).
     """
 
     def __init__(
@@ -257,7 +272,13 @@ class Px4Bridge:
         distance_sensor: bool = False,
         gear: str | None = None,
         truth_hz: float | None = None,
+        localization: str = "gps",
     ):
+        if localization not in BRIDGE_LOCALIZATION:
+            raise ValueError(
+                f"localization must be one of {', '.join(BRIDGE_LOCALIZATION)}, got "
+                f"{localization!r}"
+            )
         if speed is not None and not (0.05 <= speed <= 100.0):
             raise ValueError(f"speed must be in [0.05, 100] or None, got {speed}")
         if sorted(rotor_outputs) != sorted(set(rotor_outputs)) or len(rotor_outputs) != 4:
@@ -310,6 +331,11 @@ class Px4Bridge:
         self._tof_site = d.site("tof")
         self._base_id = self.sim.model.body("base").id
         self.distance_sensor = distance_sensor
+        self.localization = localization
+        self.vision = self._vision_source(localization)
+        p0, _, q0, _ = self.sim.state_lists()
+        self._start_pose = (np.asarray(p0, dtype=float), np.asarray(q0, dtype=float))
+        self._left_start = False
         self.stats = BridgeStats()
         self.controls: NDArray[np.float64] = np.zeros(16)
         self.px4_armed = False
@@ -330,6 +356,15 @@ class Px4Bridge:
             if devices_port is not None
             else None
         )
+
+    def _vision_source(self, localization: str) -> Any:
+        if localization != "vision-model":
+            return None
+        from qr01.sim.vision import VisionModelSource, map_for_scenario
+
+        self._rates["camera"] = _Every(self.cfg.camera.rate_hz)
+        rng = np.random.default_rng([self.scenario.seed, SIMULATOR_TCP_PORT, VISION_SEED_TAG])
+        return VisionModelSource(self.cfg, self.scenario, map_for_scenario(self.scenario), rng)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -468,7 +503,35 @@ class Px4Bridge:
             self._send_state_quaternion(t_us, pos, vel, quat, rate)
         if ok and self.distance_sensor and tof_due:
             self._send_distance(t_us)
+        if ok and self.vision is not None and self._rates["camera"].due(t_us):
+            self._send_vision(t_us, pos, quat)
         return fields, gps
+
+    def _send_vision(self, t_us: int, pos: list[float], quat: list[float]) -> None:
+        """One camera frame's pose as ODOMETRY in PX4's local frame (origin: the start)."""
+        from qr01.hw.vision_link import odometry_message
+
+        p0, q0 = self._start_pose
+        self._left_start = self._left_start or bool(np.linalg.norm(np.asarray(pos) - p0) > 0.05)
+        fix = self.vision.measure(t_us * 1e-6, pos, quat)
+        self.stats.vision_frames += 1
+        if fix.valid:
+            p, q, cov = fix.position_m, fix.quat_wxyz, fix.covariance
+            self.stats.vision += 1
+        elif not self._left_start:
+            e = self.cfg.estimator
+            p, q = p0, q0
+            cov = np.diag([e.ev_pos_noise_m**2] * 3 + [e.ev_ang_noise_rad**2] * 3)
+            self.stats.vision_start_pose += 1
+        else:
+            return
+        link = self._link
+        if link is None:
+            return
+        try:
+            link.mav.send(odometry_message(t_us, np.asarray(p) - p0, q, cov))
+        except OSError:
+            self._drop_link()
 
     def _send_gps(self, t_us: int, pos: list[float], vel: list[float]) -> bool:
         fix = self.gps.measure(pos, vel)
@@ -699,6 +762,10 @@ class Px4Bridge:
             "first_answer_tick": s.first_answer_tick,
             "actuator_msgs": s.actuator_msgs,
             "gps_msgs": s.gps,
+            "localization": self.localization,
+            "vision_frames": s.vision_frames,
+            "vision_msgs": s.vision,
+            "vision_start_pose_msgs": s.vision_start_pose,
             "max_answer_wait_s": s.max_answer_wait_s,
             "answer_wait_s": s.answer_wait_s,
             "busy_s": s.busy_s,

@@ -254,6 +254,7 @@ def prepare_px4(
     airframe: str = "file",
     instance: int = 0,
     base_env: Mapping[str, str] | None = None,
+    localization: str = "gps",
 ) -> Px4Launch:
     """Write the airframe into ``out`` and build PX4's command line and environment.
 
@@ -272,6 +273,8 @@ def prepare_px4(
         PX4 instance (ports 4560, 14540, ... + instance).
     base_env : mapping, optional
         Environment to start from (default ``os.environ``).
+    localization : {"gps", "vision-model"}
+        The airframe's EKF2 aiding (:func:`~qr01.sim.px4_airframe.airframe_params`).
 
     Raises
     ------
@@ -287,12 +290,12 @@ def prepare_px4(
     out = out.resolve()  # PX4 starts in its working folder: every path must be absolute
     workdir = out / "px4"
     workdir.mkdir(exist_ok=True)
-    params = airframe_params(cfg)
-    write_airframe(cfg, out / "airframe")
+    params = airframe_params(cfg, localization=localization)
+    write_airframe(cfg, out / "airframe", localization=localization)
     run_params = dict(RUN_PARAMS)
     if airframe == "file":
         etc_dir = etc_overlay(etc, out / "px4-etc")
-        write_airframe(cfg, etc_dir / "init.d-posix" / "airframes")
+        write_airframe(cfg, etc_dir / "init.d-posix" / "airframes", localization=localization)
         (etc_dir / "init.d-posix" / "airframes" / f"{DEFAULT_MODEL_NAME}.env").unlink()
         autostart = DEFAULT_AUTOSTART_ID
     else:
@@ -534,6 +537,7 @@ def run_px4(
     log: Log = print,
     sim_port: int = 4560,
     devices_port: int = DEVICES_PORT,
+    localization: str = "gps",
 ) -> Px4RunResult:
     """Fly ``scenario`` with PX4 SITL on the simulation and write the run folder ``out``.
 
@@ -566,6 +570,9 @@ def run_px4(
         Where progress lines go.
     sim_port, devices_port : int
         TCP port PX4 connects to (4560 for instance 0) and the loopback device port.
+    localization : {"gps", "vision-model"}
+        What EKF2 fuses besides IMU and barometer (the bridge's ``localization``); the
+        airframe is generated to match.
 
     Raises
     ------
@@ -579,7 +586,11 @@ def run_px4(
         raise Px4RunError("give a PX4 binary, or bridge_only without one")
     out.mkdir(parents=True, exist_ok=True)
     budget = max_time_s or 90.0 + 120.0 * len(scenario.planes)
-    launch = prepare_px4(cfg, px4_bin, out, airframe=airframe) if px4_bin is not None else None
+    launch = (
+        prepare_px4(cfg, px4_bin, out, airframe=airframe, localization=localization)
+        if px4_bin is not None
+        else None
+    )
     bridge = Px4Bridge(
         cfg,
         scenario,
@@ -588,6 +599,7 @@ def run_px4(
         speed=speed,
         gear=gear,
         truth_hz=TRUTH_HZ,
+        localization=localization,
     )
     stop = threading.Event()
     old = {}
