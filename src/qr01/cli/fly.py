@@ -47,6 +47,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="MAVLink 2 signing key shared with PX4 (64 hex characters, mode 0600); "
         "unsigned messages are then refused",
     )
+    parser.add_argument(
+        "--camera",
+        choices=("auto", "picamera2", "opencv"),
+        default=None,
+        help="localize on AprilTags with this camera and send the poses to PX4 as ODOMETRY "
+        "(needs --tag-map; the [camera] extra on the Pi)",
+    )
+    parser.add_argument("--tag-map", type=Path, default=None, help="map.yaml of qr01 tagmap")
+    parser.add_argument(
+        "--camera-info",
+        type=Path,
+        default=None,
+        help="camera.yaml of qr01 calibrate-camera (default: the config's intrinsics)",
+    )
     add_planes_flags(parser)
     parser.add_argument("--connect-timeout-s", type=seconds, default=30.0)
     parser.add_argument("--max-time-s", type=seconds, default=1800.0)
@@ -65,6 +79,34 @@ def _devices(args: argparse.Namespace, cfg: VehicleConfig) -> tuple[Any, Any]:
     return VL53L5CXSource(cfg.tof), PwmServo(cfg.servo)
 
 
+def _vision(args: argparse.Namespace, cfg: VehicleConfig) -> Any:
+    """The camera localization, ready to start once the link exists (a callable taking the
+    link's ``send_message``), or None without ``--camera``.
+
+    Raises
+    ------
+    LocalizationError, HardwareError
+        A missing or bad map or camera_info, or no camera.
+    """
+    if args.camera is None:
+        if args.tag_map is not None or args.camera_info is not None:
+            raise ValueError("--tag-map and --camera-info need --camera")
+        return None
+    if args.tag_map is None:
+        raise ValueError("--camera needs --tag-map (the map.yaml of qr01 tagmap)")
+    from qr01.hw.camera import open_camera
+    from qr01.hw.vision_link import CameraVision
+    from qr01.localization.camera import PinholeCamera, read_camera_info
+    from qr01.localization.tagmap import load_tag_map
+
+    tag_map = load_tag_map(args.tag_map)
+    camera = PinholeCamera.from_config(cfg.camera)
+    if args.camera_info is not None:
+        camera = read_camera_info(args.camera_info, base=camera)
+    source = open_camera(cfg.camera, args.camera)
+    return lambda send: CameraVision(source, tag_map, camera, send)
+
+
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     """``qr01 fly``: 0 if every target was landed on or rightly refused, 1 on failure or lost
     link, 2 on bad input or missing hardware, 130 if interrupted (the run folder is written)."""
@@ -72,14 +114,16 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     from qr01.hw.fly import fly
     from qr01.hw.mavlink_link import LinkError, MavlinkVehicle
     from qr01.hw.signing import SigningKeyError, read_key
+    from qr01.localization.errors import LocalizationError
     from qr01.log.mcap_log import McapRecorder
     from qr01.world import ScenarioError
 
     try:
         planes = planes_from_args(args)
         key = None if args.signing_key is None else read_key(args.signing_key)
+        vision = _vision(args, cfg)
         tof, servo = _devices(args, cfg)
-    except (ScenarioError, HardwareError, SigningKeyError) as err:
+    except (ScenarioError, HardwareError, SigningKeyError, LocalizationError, ValueError) as err:
         return error(str(err))
     try:
         out = prepare_run_folder(args.out or default_run_folder("fly-"))
@@ -88,6 +132,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     link = MavlinkVehicle(
         args.connect, telemetry_timeout_s=cfg.mission.link_loss_timeout_s, signing_key=key
     )
+    camera = vision(link.send_message).start() if vision is not None else None
     try:
         link.wait_for_autopilot(args.connect_timeout_s)
         console.print(f"PX4 found on {args.connect}; flying {len(planes)} target(s)")
@@ -107,7 +152,11 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         console.print(f"[red]error:[/red] {err}")
         return EXIT_FAILED
     finally:
+        if camera is not None:
+            camera.close()
         link.close()
         for dev in {id(tof): tof, id(servo): servo}.values():
             getattr(dev, "close", lambda: None)()
+    if camera is not None:
+        result.localization = {"mode": "camera"} | camera.summary()
     return finish_run(args, result, out)

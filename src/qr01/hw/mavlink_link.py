@@ -453,6 +453,15 @@ class MavlinkVehicle:
             if self._target is not None:
                 self._send_setpoint(sp)
 
+    def send_message(self, msg: Any) -> None:
+        """Send a ready pymavlink message to the autopilot (e.g. vision ODOMETRY), signed if
+        the link is; from any thread. Dropped before the autopilot is heard."""
+        if self._target is None:
+            return
+        with self._lock:
+            self._pin_peer()
+            self.conn.mav.send(msg)
+
     def _command(self, command: int, *params: float, timeout_s: float = 1.5) -> bool:
         """COMMAND_LONG to the autopilot; True once it acknowledges ACCEPTED.
 

@@ -1,9 +1,10 @@
 """Vision poses for PX4's EKF2 over MAVLink: VISION_POSITION_ESTIMATE and ODOMETRY.
 
 The thesis fed its AprilTag poses to PX4's EKF (``apriltag_to_visual_odometry``). This module
-only *packs* a pose (a :class:`qr01.localization.pose.PoseResult` or any body pose in the
-world/map frame, ENU / FLU) into the pymavlink message PX4 reads; sending it from the bridge
-or from ``qr01 fly`` is the caller's business.
+packs a pose (a :class:`qr01.localization.pose.PoseResult` or any body pose in the
+world/map frame, ENU / FLU) into the pymavlink message PX4 reads; the PX4 bridge sends the
+error model's poses, and :class:`CameraVision` runs the Pi's camera through the detector for
+``qr01 fly --camera``.
 
 Frames: PX4 wants the local frame NED and the body FRD; positions and attitudes go through
 :mod:`qr01.hw.frames`. The 6 x 6 pose covariance of QR01 is (x, y, z in m; a small rotation
@@ -31,6 +32,7 @@ from qr01.geometry import euler_zyx
 from qr01.hw.frames import ENU_FROM_NED, enu_to_ned, quat_enu_flu_to_ned_frd
 
 __all__ = [
+    "CameraVision",
     "covariance_enu_to_mavlink",
     "ekf2_vision_parameters",
     "odometry_message",
@@ -245,3 +247,100 @@ def ekf2_vision_parameters(
         "EKF2_MAG_TYPE": 5,
         "EKF2_NOAID_TOUT": 10_000_000,  # us
     }
+
+
+class CameraVision:
+    """The companion's localization for PX4: newest camera frame -> AprilTag pose -> ODOMETRY.
+
+    A thread takes the newest frame from a :class:`qr01.hw.camera.CameraSource`, runs
+    :func:`qr01.localization.pose.localize` on it with the map, and hands each pose to
+    ``send`` as one ODOMETRY message (only ODOMETRY: PX4 turns VISION_POSITION_ESTIMATE into the
+    same visual odometry, and both would fuse every pose twice). A frame without a pose sends
+    nothing (EKF2 then dead-reckons); its reason is counted. Detection runs off the mission's
+    loop, so a slow frame (about 15 ms here, more on a Pi) never delays a set-point.
+
+    The map frame is taken as PX4's local frame (ENU here, NED on the wire): with vision as
+    EKF2's only position source, EKF2's local origin is the vision frame's.
+
+    Parameters
+    ----------
+    source : CameraSource
+        ``poll()`` -> newest :class:`~qr01.hw.camera.CameraFrame` or None.
+    tag_map : TagMap
+    camera : PinholeCamera
+        Intrinsics and mount.
+    send : callable
+        Called with each pymavlink message (e.g. :meth:`MavlinkVehicle.send_message`).
+    min_tags : int
+        Fewest tags for a pose.
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        tag_map: Any,
+        camera: Any,
+        send: Any,
+        min_tags: int = 1,
+        idle_s: float = 0.005,
+    ):
+        import threading
+        from collections import Counter
+
+        self.source, self.tag_map, self.camera, self.send = source, tag_map, camera, send
+        self.min_tags, self.idle_s = min_tags, idle_s
+        self.frames = self.poses = 0
+        self.reasons: Counter[str] = Counter()
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="qr01-camera", daemon=True)
+
+    def start(self) -> CameraVision:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                frame = self.source.poll()
+                if frame is None:
+                    self._stop.wait(self.idle_s)
+                    continue
+                self.step(frame)
+        except Exception as err:  # the mission flies on without vision; EKF2 says so
+            self.error = f"camera thread died: {type(err).__name__}: {err}"
+
+    def step(self, frame: Any) -> Any | None:
+        """Localize one :class:`~qr01.hw.camera.CameraFrame`; send and return its message."""
+        from qr01.localization.pose import localize
+
+        self.frames += 1
+        res = localize(frame.gray, self.tag_map, self.camera, min_tags=self.min_tags)
+        if not res.valid:
+            self.reasons[res.reason.split(":")[0]] += 1
+            return None
+        msg = odometry_message(
+            int(frame.timestamp_s * 1e6),
+            res.body_position_m,
+            res.body_quaternion_wxyz,
+            res.body_covariance,
+            quality_pct=100,
+        )
+        self.poses += 1
+        self.send(msg)
+        return msg
+
+    def summary(self) -> dict[str, Any]:
+        """Frames seen, poses sent, why the others had none."""
+        return {
+            "frames": self.frames,
+            "poses": self.poses,
+            "no_pose": dict(self.reasons),
+            "error": self.error,
+        }
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.source.close()
