@@ -41,7 +41,8 @@ def _series_sha(series: dict[str, np.ndarray], columns: list[str]) -> str:
 
 def test_truth_mode_reproduces_the_run_before_the_estimator(cfg):
     """The thesis world, seed 0, flown on the truth: the summary and every time-series column
-    of main before the estimator existed (tests/sim/data, recorded from main at 4a2255a)."""
+    of main before the estimator existed (tests/sim/data, recorded from main at 4a2255a;
+    re-recorded for the touchdown press, which moved the tilts at rest by < 2e-4 deg)."""
     ref = json.loads((DATA / "truth_thesis_seed0.json").read_text())
     r = run_mission(cfg, thesis_world(0), localization="truth")
     s = json.loads(json.dumps(r.summary()))

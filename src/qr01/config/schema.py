@@ -331,6 +331,16 @@ class MissionConfig(_Section):
     )
     touchdown_distance_m: float = Field(0.03, gt=0.0, le=0.5)
     touchdown_hold_s: float = Field(5.0, ge=0.0, le=30.0, description="Thesis: 5 s.")
+    touchdown_press_mps: float = Field(
+        1.0,
+        ge=0.0,
+        le=3.0,
+        description="Descent commanded once the pads have been on the plane for "
+        "touchdown_press_after_s: the autopilot's thrust winds down at once, so PX4's land "
+        "detector sees low throttle within the hold instead of 14 s later (m/s; 0: keep the "
+        "touchdown descent).",
+    )
+    touchdown_press_after_s: float = Field(0.5, ge=0.0, le=10.0)
     rest_s: float = Field(3.0, ge=0.0, le=30.0, description="Motors off before judging.")
     align_tolerance_deg: float = Field(4.0, gt=0.0, le=45.0)
     servo_tolerance_deg: float = Field(3.0, gt=0.0, le=45.0)

@@ -400,26 +400,28 @@ class Mission:
     def _phase_touchdown(self, t: float, odom: Odometry, leg: LegOutput | None, dt: float) -> None:
         tg = self.targets[self.s.target_index]
         yaw = self._slew_yaw(None, odom.yaw_rad, dt)
-        # fast enough for PX4's land detector to count it as a commanded descent
-        self._send(t, (tg.x_m, tg.y_m, math.nan), yaw, -self.touchdown_descent_mps)
+        dist = leg.pad_distance_m if leg is not None else None
+        if dist is not None and dist > self.m.touchdown_distance_m:
+            self.s.near_zero_since = None
+        elif self.s.near_zero_since is None:
+            self.s.near_zero_since = t
+        on_plane_s = t - self.s.near_zero_since if self.s.near_zero_since is not None else -1.0
+        # fast enough for PX4's land detector to count it as a commanded descent; once the pads
+        # stand on the plane, faster still: the thrust then drops at once, not through the
+        # velocity loop's integrator
+        v = self.touchdown_descent_mps
+        if on_plane_s >= self.m.touchdown_press_after_s:
+            v = max(v, self.m.touchdown_press_mps)
+        self._send(t, (tg.x_m, tg.y_m, math.nan), yaw, -v)
         if not self.link.armed and self.link.landed:
             # the autopilot disarmed on landing by itself (PX4: COM_DISARM_LAND)
             a = self.attempt
             a.touchdown_s, a.rest_start_s = t, t
             self._finish_target(t, "landed", None)
             return
-        dist = leg.pad_distance_m if leg is not None else None
-        if dist is not None and dist > self.m.touchdown_distance_m:
-            self.s.near_zero_since = None
-        elif self.s.near_zero_since is None:
-            self.s.near_zero_since = t
         if self._checks_near_plane(t, odom, leg):
             return
-        held = (
-            self.s.near_zero_since is not None
-            and t - self.s.near_zero_since >= self.m.touchdown_hold_s
-        )
-        if held and self.link.landed and self.link.disarm():
+        if on_plane_s >= self.m.touchdown_hold_s and self.link.landed and self.link.disarm():
             a = self.attempt
             a.touchdown_s, a.rest_start_s = t, t
             self._finish_target(t, "landed", None)
