@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -45,8 +46,28 @@ def throughput(table: pa.Table) -> dict[str, Any]:
     return {"trials_per_minute": 60.0 * n / wall if wall > 0 else None, "sessions": sessions}
 
 
+def errored_entries(
+    errors: Sequence[dict[str, Any]], params: CampaignParams, config: Path | None = None
+) -> list[dict[str, Any]]:
+    """The errored trials of the summary: trial, reason, error, attempts and the command that
+    re-runs each alone (the traceback stays in ``errors/``)."""
+    return [
+        {
+            "trial": e["trial"],
+            "reason": e.get("reason"),
+            "error": e.get("error"),
+            "attempts": e.get("attempts"),
+            "command": reproduce_command(params, e["trial"], config),
+        }
+        for e in sorted(errors, key=lambda e: e["trial"])
+    ]
+
+
 def summarize(
-    table: pa.Table, params: CampaignParams, config: Path | None = None
+    table: pa.Table,
+    params: CampaignParams,
+    config: Path | None = None,
+    errors: Sequence[dict[str, Any]] = (),
 ) -> dict[str, Any]:
     """The campaign summary.
 
@@ -57,6 +78,9 @@ def summarize(
     params : CampaignParams
     config : Path, optional
         The ``--config`` given, repeated in the failed trials' command lines.
+    errors : sequence of dict
+        The records of the errored trials (:meth:`CampaignStore.errors`): counted apart, as
+        ``errored``, never as landing failures.
 
     Returns
     -------
@@ -64,6 +88,7 @@ def summarize(
         ``trials``, ``succeeded``, ``success_rate``, ``ci95`` ([low, high]), ``by_slope`` and
         ``by_wind`` (per bin: ``range``, ``trials``, ``succeeded``, ``rate``, ``ci95``),
         ``failures`` (reason -> count), ``failed_trials`` (with the command that re-runs each),
+        ``errored`` and ``errored_trials`` (no outcome: raised or timed out),
         ``estimate_errors_deg``, ``trials_per_minute`` and the run details.
     """
     t = table.sort_by("trial")
@@ -99,6 +124,8 @@ def summarize(
         "by_wind": by_wind,
         "failures": failure_counts(col["failure_reason"]),
         "failed_trials": failed,
+        "errored": len(errors),
+        "errored_trials": errored_entries(errors, params, config),
         "estimate_errors_deg": {
             "slope": error_stats(col["slope_error_deg"]),
             "aspect": error_stats(col["aspect_error_deg"]),

@@ -20,7 +20,7 @@ import traceback
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
@@ -115,49 +115,100 @@ def max_horizontal_error_m(series: dict[str, Any]) -> float | None:
     return float(e.max()) if e.size else None
 
 
-def _error_columns(err: BaseException) -> dict[str, Any]:
-    """A trial whose simulation raised: a failed trial, with the exception as its reason."""
-    text = f"exception: {type(err).__name__}: {err}"
-    return {
-        "success": False,
-        "attempted": True,
-        "landed": False,
-        "failure": text,
-        "failure_reason": f"exception: {type(err).__name__}",
-        "pad_left_contact": False,
-        "pad_right_contact": False,
-    }
+EXCEPTION, TIMEOUT = "exception", "timeout"  # why a trial errored
+
+
+@dataclass(frozen=True)
+class TrialError:
+    """A trial that gave no landing outcome: its simulation raised, or ran out of time.
+
+    Not a row: it is kept apart from the outcomes (``errors/`` in the campaign folder), so
+    it does not count as a landing failure, and a resume runs the trial again.
+
+    Attributes
+    ----------
+    trial : int
+        The trial index.
+    reason : {"exception", "timeout"}
+        Why there is no outcome.
+    error : str
+        ``Type: message`` of the exception.
+    traceback : str
+        The formatted traceback, where in the simulation it happened.
+    wall_s : float
+        Wall time of the attempt in its worker (s).
+    worker : str
+        ``host:pid`` that ran it.
+    finished_unix : float
+        When the attempt ended (Unix s).
+    """
+
+    trial: int
+    reason: str
+    error: str
+    traceback: str
+    wall_s: float
+    worker: str
+    finished_unix: float
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON object (``errors/trial-NNNNNN.json``, with the session added)."""
+        return asdict(self)
 
 
 class TrialInterruptedError(RuntimeError):
     """The simulation saw a KeyboardInterrupt: its partial result must not be stored."""
 
 
-def run_trial(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[str, Any]:
-    """Fly trial ``index`` and return its row (without the session columns).
+def _worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
 
-    An exception inside the simulation is recorded as a failed trial (it is deterministic
-    given the scenario, so it is an outcome, and one bad trial must not end a long campaign).
-    """
-    t0 = time.perf_counter()
+
+def _trial_error(index: int, reason: str, err: BaseException, t0: float) -> TrialError:
+    return TrialError(
+        trial=index,
+        reason=reason,
+        error=f"{type(err).__name__}: {err}",
+        traceback="".join(traceback.format_exception(err)),
+        wall_s=time.perf_counter() - t0,
+        worker=_worker_name(),
+        finished_unix=time.time(),
+    )
+
+
+def _fly(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[str, Any]:
+    """Trial ``index``'s scenario and outcome columns; raises whatever the simulation raises."""
     sc = campaign_scenario(params, index)
     row = scenario_columns(params, index, sc)
+    result = run_mission(cfg, sc, params.gear, localization=params.localization)
+    if result.interrupted:
+        raise TrialInterruptedError(f"trial {index} interrupted")
+    row |= outcome_columns(result.landings[0])
+    row["est_error_max_m"] = max_horizontal_error_m(result.series)
+    row["sim_time_s"] = result.sim_time_s
+    return row
+
+
+def run_trial(
+    cfg: VehicleConfig, params: CampaignParams, index: int
+) -> dict[str, Any] | TrialError:
+    """Fly trial ``index`` and return its row (without the session columns).
+
+    A simulation that raises gives a :class:`TrialError` instead of a row: an exception is
+    a defect of the code or the machine, not a landing outcome, so it must neither count as
+    a failed landing nor stay in the campaign for good (a resume runs the trial again).
+    One such trial does not end the campaign.
+    """
+    t0 = time.perf_counter()
     try:
-        result = run_mission(cfg, sc, params.gear, localization=params.localization)
+        row = _fly(cfg, params, index)
+    except TrialInterruptedError:
+        raise
     except Exception as err:
-        traceback.print_exc()
-        row |= _error_columns(err)
-        sim_time = None
-    else:
-        if result.interrupted:
-            raise TrialInterruptedError(f"trial {index} interrupted")
-        row |= outcome_columns(result.landings[0])
-        row["est_error_max_m"] = max_horizontal_error_m(result.series)
-        sim_time = result.sim_time_s
+        return _trial_error(index, EXCEPTION, err, t0)
     row |= {
-        "sim_time_s": sim_time,
         "wall_s": time.perf_counter() - t0,
-        "worker": f"{socket.gethostname()}:{os.getpid()}",
+        "worker": _worker_name(),
         "finished_unix": time.time(),
     }
     return row
@@ -184,7 +235,7 @@ def _exit_with_parent(ppid: int, period_s: float = 0.5) -> None:
     os._exit(1)
 
 
-def _run_in_worker(index: int) -> dict[str, Any]:
+def _run_in_worker(index: int) -> dict[str, Any] | TrialError:
     return run_trial(_WORKER["cfg"], _WORKER["params"], index)
 
 
@@ -201,8 +252,9 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
 
 def local_rows(
     cfg: VehicleConfig, params: CampaignParams, indices: Iterable[int], workers: int
-) -> Iterator[dict[str, Any]]:
-    """Rows of ``indices`` in completion order, from ``workers`` spawned processes."""
+) -> Iterator[dict[str, Any] | TrialError]:
+    """Rows (or errors) of ``indices`` in completion order, from ``workers`` spawned
+    processes."""
     # spawn, not fork: the driver runs threads (rich's refresh, the pool's manager) and fork
     # with threads can deadlock; spawn also behaves the same on macOS and Windows
     pool = ProcessPoolExecutor(
@@ -291,8 +343,9 @@ def ray_connect(address: str, num_cpus: int | None = None) -> bool:
 
 def ray_rows(
     cfg: VehicleConfig, params: CampaignParams, indices: Iterable[int]
-) -> Iterator[dict[str, Any]]:
-    """Rows of ``indices`` in completion order, as Ray tasks on the connected cluster."""
+) -> Iterator[dict[str, Any] | TrialError]:
+    """Rows (or errors) of ``indices`` in completion order, as Ray tasks on the connected
+    cluster."""
     import ray
 
     task = ray.remote(num_cpus=1)(run_trial)
@@ -321,13 +374,18 @@ def ray_rows(
 
 @dataclass
 class SessionInfo:
-    """How this invocation ran: what ``trials_per_minute`` of a fresh run is measured on."""
+    """How this invocation ran: what ``trials_per_minute`` of a fresh run is measured on.
+
+    ``trials_run`` counts the rows written (landing outcomes), ``trials_errored`` the trials
+    that raised or timed out (recorded in ``errors/``, run again on resume).
+    """
 
     executor: str
     workers: int
     trials_run: int
     wall_s: float
     interrupted: bool
+    trials_errored: int = 0
 
 
 def run_campaign(
@@ -337,7 +395,7 @@ def run_campaign(
     workers: int | None = None,
     ray_address: str | None = None,
     ray_num_cpus: int | None = None,
-    on_row: Callable[[dict[str, Any]], None] | None = None,
+    on_row: Callable[[dict[str, Any] | TrialError], None] | None = None,
 ) -> SessionInfo:
     """Run every trial of ``store`` not finished yet, appending each row as it finishes.
 
@@ -352,7 +410,7 @@ def run_campaign(
     ray_num_cpus : int, optional
         CPUs of a ``local`` Ray cluster (default: every core).
     on_row : callable, optional
-        Called with each row after it is written (progress).
+        Called with each row, or :class:`TrialError`, after it is written (progress).
 
     A KeyboardInterrupt (Ctrl-C, or SIGTERM turned into one by the CLI) stops the workers at
     once; the rows written so far stay, the running trials rerun on resume.
@@ -369,14 +427,18 @@ def run_campaign(
     else:
         n = max(1, min(workers or default_workers(), len(todo) or 1))
         executor, rows = f"local:{n}", local_rows(cfg, params, todo, n)
-    t0, count, interrupted = time.perf_counter(), 0, False
+    t0, count, errored, interrupted = time.perf_counter(), 0, 0, False
     try:
-        for row in rows:
-            row |= session | {"executor": executor}
-            store.append(row)
-            count += 1
+        for res in rows:
+            if isinstance(res, TrialError):
+                store.record_error(res.to_json() | session | {"executor": executor})
+                errored += 1
+            else:
+                res |= session | {"executor": executor}
+                store.append(res)
+                count += 1
             if on_row is not None:
-                on_row(row)
+                on_row(res)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -385,4 +447,4 @@ def run_campaign(
             import ray
 
             ray.shutdown()
-    return SessionInfo(executor, n, count, time.perf_counter() - t0, interrupted)
+    return SessionInfo(executor, n, count, time.perf_counter() - t0, interrupted, errored)

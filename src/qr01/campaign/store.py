@@ -4,6 +4,7 @@ Layout of ``DIR``::
 
     campaign.json              the CampaignParams; a resume with other values is refused
     trials/trial-000042.parquet  one row per finished trial, written atomically
+    errors/trial-000017.json   a trial that raised or timed out: no row, run again on resume
     results.parquet            every row, sorted by trial (rewritten at the end of each run)
 
 A trial file appears under its final name only once complete (write to a temporary name, then
@@ -11,6 +12,10 @@ A trial file appears under its final name only once complete (write to a tempora
 whole rows only. The finished trials are the names present; a resume runs the rest, so no
 trial is lost or written twice. A file that does not read back (a power cut before the data
 reached the disk) is dropped with a warning and its trial runs again.
+
+An errored trial (its simulation raised, or ran past ``campaign.trial_timeout_s``) is no
+landing outcome: it gets a JSON record with the traceback instead of a row, is not counted in
+the success rate, and runs again on resume; once it gives a row its record is removed.
 """
 
 from __future__ import annotations
@@ -29,8 +34,10 @@ from qr01.campaign.scenarios import CampaignError, CampaignParams
 
 PARAMS_FILE = "campaign.json"
 TRIALS_DIR = "trials"
+ERRORS_DIR = "errors"
 RESULTS_FILE = "results.parquet"
 _TRIAL_RE = re.compile(r"^trial-(\d+)\.parquet$")
+_ERROR_RE = re.compile(r"^trial-(\d+)\.json$")
 
 _f, _i, _b, _s = pa.float64(), pa.int64(), pa.bool_(), pa.string()
 # (name, type, unit or meaning); a fixed schema so that a row of Nones keeps its types
@@ -86,9 +93,20 @@ def deterministic(table: pa.Table) -> pa.Table:
     return table.drop_columns([c for c in VOLATILE if c in table.column_names])
 
 
+def _tmp_of(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
 def _atomic_write_table(table: pa.Table, path: Path) -> Path:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = _tmp_of(path)
     pq.write_table(table, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def _atomic_write_json(obj: dict[str, Any], path: Path) -> Path:
+    tmp = _tmp_of(path)
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
     os.replace(tmp, path)
     return path
 
@@ -113,8 +131,10 @@ class CampaignStore:
     def __init__(self, out: Path, params: CampaignParams):
         self.out, self.params = Path(out), params
         self.trials_dir = self.out / TRIALS_DIR
+        self.errors_dir = self.out / ERRORS_DIR
         self._check_or_init()
         self._done = self._scan()
+        self._errors = self._scan_errors()
 
     # ------------------------------------------------------------------ setup
     def _check_or_init(self) -> None:
@@ -137,6 +157,7 @@ class CampaignStore:
             tmp.write_text(json.dumps(self.params.to_json(), indent=2) + "\n")
             os.replace(tmp, pfile)
         self.trials_dir.mkdir(exist_ok=True)
+        self.errors_dir.mkdir(exist_ok=True)
 
     def _mismatch(self, stored: CampaignParams) -> str:
         flags = {
@@ -183,6 +204,26 @@ class CampaignStore:
             done.add(int(m.group(1)))
         return done
 
+    def _scan_errors(self) -> dict[int, dict[str, Any]]:
+        errors: dict[int, dict[str, Any]] = {}
+        for p in self.errors_dir.iterdir():
+            m = _ERROR_RE.match(p.name)
+            if m is None:
+                if p.name.endswith(".tmp"):
+                    p.unlink(missing_ok=True)
+                continue
+            i = int(m.group(1))
+            if i in self._done:  # the retry's row was written, then a kill came
+                p.unlink(missing_ok=True)
+                continue
+            try:
+                errors[i] = json.loads(p.read_text())
+            except (OSError, ValueError) as err:
+                # only a record: the trial has no row, so it runs again either way
+                warnings.warn(f"dropping unreadable {p} ({err})", stacklevel=2)
+                p.unlink(missing_ok=True)
+        return errors
+
     # ------------------------------------------------------------------ rows
     @property
     def done(self) -> set[int]:
@@ -190,20 +231,52 @@ class CampaignStore:
         return set(self._done)
 
     def todo(self) -> list[int]:
-        """Indices still to run, ascending."""
+        """Indices still to run, ascending: the errored trials among them."""
         return [i for i in range(self.params.trials) if i not in self._done]
+
+    def errors(self) -> list[dict[str, Any]]:
+        """The records of the errored trials (no row yet), sorted by trial."""
+        return [self._errors[i] for i in sorted(self._errors)]
 
     def path_of(self, index: int) -> Path:
         """The file of trial ``index``."""
         return self.trials_dir / f"trial-{index:06d}.parquet"
 
+    def error_path_of(self, index: int) -> Path:
+        """The error record of trial ``index``."""
+        return self.errors_dir / f"trial-{index:06d}.json"
+
     def append(self, row: dict[str, Any]) -> Path:
-        """Write one finished trial (atomically); a trial is written at most once."""
+        """Write one finished trial (atomically); a trial is written at most once.
+
+        An error record of the trial, from an earlier attempt, is removed after the row is
+        written (a kill in between leaves a stale record, dropped by the next scan).
+        """
         i = int(row["trial"])
         if i in self._done:
             raise RuntimeError(f"trial {i} is already in {self.trials_dir}")
         path = _atomic_write_table(pa.Table.from_pylist([row], schema=SCHEMA), self.path_of(i))
         self._done.add(i)
+        if self._errors.pop(i, None) is not None:
+            self.error_path_of(i).unlink(missing_ok=True)
+        return path
+
+    def record_error(self, record: dict[str, Any]) -> Path:
+        """Write (atomically) the record of a trial that errored, counting its attempts.
+
+        Parameters
+        ----------
+        record : dict
+            JSON-able, with at least ``trial`` (a
+            :meth:`qr01.campaign.runner.TrialError.to_json` and the session).
+        """
+        i = int(record["trial"])
+        if i in self._done:
+            raise RuntimeError(f"trial {i} is already in {self.trials_dir}")
+        attempts = int(self._errors.get(i, {}).get("attempts", 0)) + 1
+        rec = {**record, "attempts": attempts}
+        path = _atomic_write_json(rec, self.error_path_of(i))
+        self._errors[i] = rec
         return path
 
     def table(self) -> pa.Table:

@@ -4,7 +4,8 @@
                   [--gear linkage|kinematic] [--localization MODE] [--seed S]
                   [--workers K | --ray ADDRESS] --out DIR [--json]
 
-Run the same command again to resume an interrupted campaign.
+Run the same command again to resume an interrupted campaign; a resume also retries the
+trials that errored (raised or timed out).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from qr01.campaign.scenarios import (
 )
 from qr01.cli.common import (
     EXIT_BAD_INPUT,
+    EXIT_ERRORED,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -38,6 +40,7 @@ from qr01.cli.simulate import add_localization_flag
 from qr01.config import VehicleConfig
 
 if TYPE_CHECKING:
+    from qr01.campaign.runner import TrialError
     from qr01.campaign.store import CampaignStore
 
 
@@ -148,7 +151,10 @@ def _progress(console):
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("[green]{task.fields[ok]} ok[/green] [red]{task.fields[failed]} failed[/red]"),
+        TextColumn(
+            "[green]{task.fields[ok]} ok[/green] [red]{task.fields[failed]} failed[/red]"
+            " [magenta]{task.fields[errored]} errored[/magenta]"
+        ),
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
@@ -171,7 +177,8 @@ def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     """``qr01 campaign``: exit 0 if every trial succeeded, 1 if any failed, 2 on bad input,
-    130 if interrupted (the rows written so far are kept: rerun the command to resume)."""
+    3 if a trial errored (raised or timed out: rerun the command to retry it), 130 if
+    interrupted (the rows written so far are kept: rerun the command to resume)."""
     from qr01.campaign.runner import check_ray_address, ray_connect
 
     started_ray = False
@@ -207,8 +214,12 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     from qr01.log.store import write_json
 
     before = store.table().column("success").to_pylist()
-    if before:
-        console.print(f"resuming {args.out}: {len(before)}/{store.params.trials} trials done")
+    retry = len(store.errors())
+    if before or retry:
+        console.print(
+            f"resuming {args.out}: {len(before)}/{store.params.trials} trials done"
+            + (f", retrying {retry} errored" if retry else "")
+        )
     with sigterm_as_interrupt(), _progress(console) as bar:
         task = bar.add_task(
             "campaign",
@@ -216,10 +227,11 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
             completed=len(before),
             ok=sum(before),
             failed=len(before) - sum(before),
+            errored=0,
         )
 
-        def on_row(row: dict[str, Any]) -> None:
-            key = "ok" if row["success"] else "failed"
+        def on_row(row: dict[str, Any] | TrialError) -> None:
+            key = "errored" if not isinstance(row, dict) else "ok" if row["success"] else "failed"
             bar.update(task, advance=1, **{key: bar.tasks[task].fields[key] + 1})
 
         info = run_campaign(
@@ -230,7 +242,7 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
             on_row=on_row,
         )
     table = store.table()
-    summary = summarize(table, store.params, args.config) | {
+    summary = summarize(table, store.params, args.config, store.errors()) | {
         "interrupted": info.interrupted,
         "out": str(args.out),
     }
@@ -242,13 +254,35 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     else:
         _print_report(Console(), summary, info.executor)
         console.print(f"campaign folder: {args.out}/ ({len(files)} files + trials/)")
+    if summary["errored"]:
+        _print_errored(summary, args.out)
     if info.interrupted:
         console.print(
             f"[yellow]interrupted[/yellow] after {summary['trials']}/{store.params.trials} "
             "trials: run the same command to resume"
         )
         return EXIT_INTERRUPTED
+    if summary["errored"]:
+        return EXIT_ERRORED
     return EXIT_OK if summary["succeeded"] == summary["trials"] else EXIT_FAILED
+
+
+def _print_errored(summary: dict[str, Any], out: Path) -> None:
+    """One line on stderr: how many trials have no outcome, why, and what to do."""
+    from collections import Counter
+
+    entries = summary["errored_trials"]
+    why = Counter(e["reason"] for e in entries)
+    n = len(entries)
+    console.print(
+        f"[magenta]{n} trial{'s' if n != 1 else ''} errored[/magenta] "
+        f"({', '.join(f'{k} {v}' for k, v in why.most_common())}; trials "
+        f"{', '.join(str(e['trial']) for e in entries[:10])}{', ...' if n > 10 else ''}): "
+        f"no landing outcome, not counted as failures; tracebacks in {out / 'errors'}/; "
+        "run the same command to retry them",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 def _print_report(out, summary: dict[str, Any], executor: str) -> None:

@@ -2,6 +2,8 @@
 
 Exit status of every command: 0 on success, 1 when the job ran but its outcome is a failure
 (a landing failed), 2 on bad input (configuration, arguments or files), 130 when interrupted.
+``qr01 campaign`` also exits 3 when some trials errored (raised or timed out): those have no
+landing outcome yet, and running the same command again retries them.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any
 from rich.console import Console
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_ERRORED = 3
 
 #: Messages and progress go to stderr, so that ``--json`` output on stdout stays parseable.
 console = Console(stderr=True)

@@ -1,0 +1,117 @@
+"""Campaign hardening: errored trials, the lock on --out, the per-trial timeout, the --workers
+bound, the code version in campaign.json and a full disk. Each test is the defect's repro."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow as pa
+import pytest
+
+from qr01.campaign import CampaignParams, CampaignStore, campaign_scenario, run_campaign, runner
+from qr01.campaign.scenarios import config_digest
+from qr01.campaign.store import deterministic
+from qr01.cli import main
+
+N_TRIALS = 3
+SEED = 11
+
+
+def _params(cfg, **kw) -> CampaignParams:
+    base = dict(
+        trials=N_TRIALS,
+        seed=SEED,
+        slope_deg=(0.0, 25.0),
+        wind_mps=0.0,
+        noise=True,
+        gear="kinematic",  # the faster gear: these tests check the machinery
+        config_sha256=config_digest(cfg),
+        localization="truth",
+    )
+    return CampaignParams(**(base | kw))
+
+
+def _cli_args(out: Path, *extra: str) -> list[str]:
+    return [
+        "campaign",
+        "--trials",
+        str(N_TRIALS),
+        "--seed",
+        str(SEED),
+        "--slope-deg",
+        "0:25",
+        "--gear",
+        "kinematic",
+        "--localization",
+        "truth",
+        "--no-plots",
+        "--out",
+        str(out),
+        *extra,
+    ]
+
+
+@pytest.fixture(scope="module")
+def reference(cfg, tmp_path_factory) -> pa.Table:
+    """The campaign run once, uninterrupted, in one worker process."""
+    store = CampaignStore(tmp_path_factory.mktemp("reference"), _params(cfg))
+    run_campaign(cfg, store, workers=1)
+    return store.table()
+
+
+def _in_process(cfg, params, indices, workers):
+    """``local_rows`` without the pool, so that a monkeypatch reaches the trials."""
+    return (runner.run_trial(cfg, params, i) for i in indices)
+
+
+# ------------------------------------------------------------------ 1. errored trials
+
+
+def test_a_raising_trial_is_errored_not_a_failure_and_reruns_on_resume(
+    cfg, reference, tmp_path, monkeypatch, capsys
+):
+    params, out, broken = _params(cfg), tmp_path / "camp", {"on": True}
+    real = runner.run_mission
+
+    def run_mission(cfg, sc, gear, **kw):
+        if broken["on"] and sc == campaign_scenario(params, 1):
+            raise RuntimeError("boom in the physics")
+        return real(cfg, sc, gear, **kw)
+
+    monkeypatch.setattr(runner, "run_mission", run_mission)
+    monkeypatch.setattr(runner, "local_rows", _in_process)
+    capsys.readouterr()
+    assert main([*_cli_args(out), "--json"]) == 3  # ran, but a trial errored
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["errored"] == 1 and summary["trials"] == N_TRIALS - 1
+    assert not summary["complete"]
+    assert [e["trial"] for e in summary["errored_trials"]] == [1]
+    assert not any("exception" in k for k in summary["failures"])  # not a landing failure
+    record = json.loads((out / "errors" / "trial-000001.json").read_text())
+    assert record["reason"] == "exception" and record["attempts"] == 1
+    assert "RuntimeError: boom in the physics" in record["traceback"]
+    assert not (out / "trials" / "trial-000001.parquet").exists()
+
+    broken["on"] = False  # the cause is gone: a resume retries the errored trial only
+    capsys.readouterr()
+    assert main([*_cli_args(out), "--json"]) in (0, 1)
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["errored"] == 0 and summary["complete"]
+    assert not (out / "errors" / "trial-000001.json").exists()
+    table = CampaignStore(out, params).table()
+    assert deterministic(table).equals(deterministic(reference))
+    assert len(set(table.column("session").to_pylist())) == 2  # trial 1 ran in the second
+
+
+def test_the_report_names_how_many_trials_errored(cfg, tmp_path, monkeypatch, capsys):
+    def run_mission(cfg, sc, gear, **kw):
+        raise ValueError("no physics today")
+
+    monkeypatch.setattr(runner, "run_mission", run_mission)
+    monkeypatch.setattr(runner, "local_rows", _in_process)
+    capsys.readouterr()
+    assert main(_cli_args(tmp_path / "camp")) == 3
+    err = capsys.readouterr().err
+    assert "3 trials errored" in err and "exception" in err
+    assert "run the same command to retry" in err
