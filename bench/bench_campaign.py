@@ -40,8 +40,7 @@ def main() -> None:
         runs.append(("ray:local", {"ray_address": "local", "ray_num_cpus": default_workers()}))
     rows, ref = [], None
     for name, kw in runs:
-        with tempfile.TemporaryDirectory() as tmp:
-            store = CampaignStore(Path(tmp), params)
+        with tempfile.TemporaryDirectory() as tmp, CampaignStore(Path(tmp), params) as store:
             run_campaign(cfg, store, **kw)
             table = store.table()
             s = summarize(table, params)

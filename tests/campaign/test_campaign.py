@@ -76,10 +76,10 @@ def _cli_args(out: Path, trials: int = N_TRIALS, *extra: str) -> list[str]:
 @pytest.fixture(scope="module")
 def baseline(cfg, tmp_path_factory) -> pa.Table:
     """An uninterrupted campaign in one local worker: the reference table."""
-    store = CampaignStore(tmp_path_factory.mktemp("baseline"), _params(cfg))
-    info = run_campaign(cfg, store, workers=1)
-    assert info.trials_run == N_TRIALS and not info.interrupted
-    return store.table()
+    with CampaignStore(tmp_path_factory.mktemp("baseline"), _params(cfg)) as store:
+        info = run_campaign(cfg, store, workers=1)
+        assert info.trials_run == N_TRIALS and not info.interrupted
+        return store.table()
 
 
 # ----------------------------------------------------------------------- statistics
@@ -193,9 +193,9 @@ def _check_table(table: pa.Table, n: int = N_TRIALS) -> None:
 
 def test_same_seed_same_table_with_one_or_two_workers(cfg, baseline, tmp_path):
     _check_table(baseline)
-    store = CampaignStore(tmp_path, _params(cfg))
-    run_campaign(cfg, store, workers=2)
-    table = store.table()
+    with CampaignStore(tmp_path, _params(cfg)) as store:
+        run_campaign(cfg, store, workers=2)
+        table = store.table()
     _check_table(table)
     assert deterministic(table).equals(deterministic(baseline))
     assert len(set(table.column("worker").to_pylist())) == 2
@@ -203,10 +203,10 @@ def test_same_seed_same_table_with_one_or_two_workers(cfg, baseline, tmp_path):
 
 def test_same_table_on_a_ray_local_cluster(cfg, baseline, tmp_path):
     pytest.importorskip("ray", reason="ray is not installed (pip install 'qr01[ray]')")
-    store = CampaignStore(tmp_path, _params(cfg))
-    info = run_campaign(cfg, store, ray_address="local", ray_num_cpus=2)
+    with CampaignStore(tmp_path, _params(cfg)) as store:
+        info = run_campaign(cfg, store, ray_address="local", ray_num_cpus=2)
+        table = store.table()
     assert info.executor == "ray:local" and info.trials_run == N_TRIALS
-    table = store.table()
     _check_table(table)
     assert deterministic(table).equals(deterministic(baseline))
 
@@ -245,7 +245,8 @@ def test_resume_after_sigterm_and_kill_9(cfg, baseline, tmp_path, capsys):
     capsys.readouterr()
     assert main([*_cli_args(out), "--workers", "2", "--json", "--no-plots"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    table = CampaignStore(out, _params(cfg)).table()
+    with CampaignStore(out, _params(cfg)) as store:
+        table = store.table()
     _check_table(table)
     assert deterministic(table).equals(deterministic(baseline))
     assert summary["trials"] == N_TRIALS and summary["complete"]
@@ -253,7 +254,7 @@ def test_resume_after_sigterm_and_kill_9(cfg, baseline, tmp_path, capsys):
 
 
 def test_resume_with_other_parameters_is_refused(cfg, tmp_path):
-    CampaignStore(tmp_path, _params(cfg))
+    CampaignStore(tmp_path, _params(cfg)).close()
     with pytest.raises(CampaignError, match=re.escape("--wind-mps 2.0 (now 3.0)")):
         CampaignStore(tmp_path, _params(cfg, wind_mps=3.0))
     assert main(_cli_args(tmp_path, N_TRIALS, "--seed", "8")) == 2

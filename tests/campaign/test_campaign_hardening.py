@@ -4,12 +4,23 @@ bound, the code version in campaign.json and a full disk. Each test is the defec
 from __future__ import annotations
 
 import json
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pyarrow as pa
 import pytest
 
-from qr01.campaign import CampaignParams, CampaignStore, campaign_scenario, run_campaign, runner
+from qr01.campaign import (
+    CampaignError,
+    CampaignParams,
+    CampaignStore,
+    campaign_scenario,
+    run_campaign,
+    runner,
+)
 from qr01.campaign.scenarios import config_digest
 from qr01.campaign.store import deterministic
 from qr01.cli import main
@@ -55,9 +66,9 @@ def _cli_args(out: Path, *extra: str) -> list[str]:
 @pytest.fixture(scope="module")
 def reference(cfg, tmp_path_factory) -> pa.Table:
     """The campaign run once, uninterrupted, in one worker process."""
-    store = CampaignStore(tmp_path_factory.mktemp("reference"), _params(cfg))
-    run_campaign(cfg, store, workers=1)
-    return store.table()
+    with CampaignStore(tmp_path_factory.mktemp("reference"), _params(cfg)) as store:
+        run_campaign(cfg, store, workers=1)
+        return store.table()
 
 
 def _in_process(cfg, params, indices, workers):
@@ -99,7 +110,8 @@ def test_a_raising_trial_is_errored_not_a_failure_and_reruns_on_resume(
     summary = json.loads(capsys.readouterr().out)
     assert summary["errored"] == 0 and summary["complete"]
     assert not (out / "errors" / "trial-000001.json").exists()
-    table = CampaignStore(out, params).table()
+    with CampaignStore(out, params) as store:
+        table = store.table()
     assert deterministic(table).equals(deterministic(reference))
     assert len(set(table.column("session").to_pylist())) == 2  # trial 1 ran in the second
 
@@ -115,3 +127,66 @@ def test_the_report_names_how_many_trials_errored(cfg, tmp_path, monkeypatch, ca
     err = capsys.readouterr().err
     assert "3 trials errored" in err and "exception" in err
     assert "run the same command to retry" in err
+
+
+# --------------------------------------------------------------------- 2. the lock
+
+
+_HOLD_LOCK = """
+import sys, time
+from pathlib import Path
+from qr01.campaign import CampaignError, CampaignParams, CampaignStore
+from qr01.campaign.scenarios import config_digest
+from qr01.config import load_config
+params = CampaignParams(trials={n}, seed={seed}, slope_deg=(0.0, 25.0), wind_mps=0.0, noise=True,
+                        gear="kinematic", config_sha256=config_digest(load_config()),
+                        localization="truth")
+store = CampaignStore(Path(sys.argv[1]), params)
+print("locked", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_second_campaign_on_the_same_out_exits_2_naming_the_holder(tmp_path, capsys):
+    out = tmp_path / "camp"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK.format(n=N_TRIALS, seed=SEED), str(out)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        # a write of the holder in progress: the second instance deleted these before
+        tmp = out / "trials" / f".trial-000000.parquet.{holder.pid}.tmp"
+        tmp.write_bytes(b"half a row")
+        capsys.readouterr()
+        assert main(_cli_args(out)) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1, err
+        assert f"--out {out}" in err and f"pid {holder.pid}" in err
+        assert tmp.exists()
+    finally:
+        holder.kill()
+        holder.wait(timeout=10)
+        holder.stdout.close()
+    tmp.unlink()
+    capsys.readouterr()
+    assert main(_cli_args(out)) in (0, 1)  # the lock died with its holder
+
+
+def test_the_lock_is_per_store_and_released_on_close(cfg, tmp_path):
+    params = _params(cfg)
+    with CampaignStore(tmp_path, params):
+        # flock is per open file description: a second store conflicts even in this process
+        in_use = rf"--out {re.escape(str(tmp_path))} is in use .*pid {os.getpid()}\b"
+        with pytest.raises(CampaignError, match=in_use):
+            CampaignStore(tmp_path, params)
+    with CampaignStore(tmp_path, params) as again:
+        assert again.todo() == list(range(N_TRIALS))
+
+
+def test_out_that_is_a_file_is_refused(cfg, tmp_path):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    with pytest.raises(CampaignError, match=r"--out .* is a file"):
+        CampaignStore(f, _params(cfg))

@@ -36,7 +36,7 @@ def test_the_mode_is_part_of_the_campaign(cfg, tmp_path):
     p = _params(cfg)
     assert p.to_json()["localization"] == "vision-model"
     assert CampaignParams.from_json(p.to_json()) == p
-    CampaignStore(tmp_path, p)
+    CampaignStore(tmp_path, p).close()
     with pytest.raises(CampaignError, match=re.escape("--localization vision-model (now truth)")):
         CampaignStore(tmp_path, _params(cfg, localization="truth"))
 

@@ -64,6 +64,8 @@ def files(tmp_path):
         (["fly", "--connect", "udpin:127.0.0.1:99999", "--devices", "sim"], "65535"),
         (["sim", "serve", "--max-time-s", "nan"], "--max-time-s"),
         (["campaign", "--trials", "2", "--seed", "-1", "--out", "{file}x"], "--seed"),
+        (["campaign", "--trials", "2", "--out", "{file}"], "is a file"),  # a traceback before
+        (["campaign", "--trials", "2", "--out", "{file}/sub"], "cannot create the folder"),
     ],
 )
 def test_bad_input_is_a_clear_error(argv, words, files, capsys):

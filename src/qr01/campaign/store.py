@@ -3,6 +3,7 @@
 Layout of ``DIR``::
 
     campaign.json              the CampaignParams; a resume with other values is refused
+    campaign.lock              flock'ed by the instance running the campaign, holds its pid
     trials/trial-000042.parquet  one row per finished trial, written atomically
     errors/trial-000017.json   a trial that raised or timed out: no row, run again on resume
     results.parquet            every row, sorted by trial (rewritten at the end of each run)
@@ -12,6 +13,11 @@ A trial file appears under its final name only once complete (write to a tempora
 whole rows only. The finished trials are the names present; a resume runs the rest, so no
 trial is lost or written twice. A file that does not read back (a power cut before the data
 reached the disk) is dropped with a warning and its trial runs again.
+
+One instance at a time: the store holds an exclusive ``flock`` on ``campaign.lock`` from
+before it looks at the folder until :meth:`CampaignStore.close`, so a second instance on the
+same folder is refused instead of deleting the first one's temporary files as "left over".
+The kernel releases the lock when its holder dies, even by ``kill -9``.
 
 An errored trial (its simulation raised, or ran past ``campaign.trial_timeout_s``) is no
 landing outcome: it gets a JSON record with the traceback instead of a row, is not counted in
@@ -30,9 +36,15 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+try:
+    import fcntl
+except ModuleNotFoundError:  # Windows: no flock, and no lock
+    fcntl = None  # type: ignore[assignment]
+
 from qr01.campaign.scenarios import CampaignError, CampaignParams
 
 PARAMS_FILE = "campaign.json"
+LOCK_FILE = "campaign.lock"
 TRIALS_DIR = "trials"
 ERRORS_DIR = "errors"
 RESULTS_FILE = "results.parquet"
@@ -121,22 +133,82 @@ class CampaignStore:
     params : CampaignParams
         Written to ``campaign.json`` on first use, compared on resume.
 
+    The store holds the folder's lock until :meth:`close` (or the end of a ``with`` block).
+
     Raises
     ------
     CampaignError
-        If ``out`` holds a campaign with other parameters, or is a non-empty folder that is not
-        a campaign (naming ``--out``).
+        If ``out`` holds a campaign with other parameters, is a non-empty folder that is not
+        a campaign, is a file, or is in use by another instance (naming ``--out``, and the pid
+        that holds the lock).
     """
 
     def __init__(self, out: Path, params: CampaignParams):
         self.out, self.params = Path(out), params
         self.trials_dir = self.out / TRIALS_DIR
         self.errors_dir = self.out / ERRORS_DIR
-        self._check_or_init()
-        self._done = self._scan()
-        self._errors = self._scan_errors()
+        self._lock_file: Any = None
+        self._check_folder()  # before the lock: nothing is created in a folder refused here
+        self._lock()
+        try:
+            self._check_or_init()
+            self._done = self._scan()
+            self._errors = self._scan_errors()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the folder's lock (the rows are on disk already)."""
+        if self._lock_file is not None:
+            self._lock_file.close()  # closing the last descriptor releases the flock
+            self._lock_file = None
+
+    def __enter__(self) -> CampaignStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ setup
+    def _check_folder(self) -> None:
+        if self.out.exists() and not self.out.is_dir():
+            raise CampaignError(f"--out {self.out} is a file, not a folder")
+        if not (self.out / PARAMS_FILE).exists() and self._foreign_files():
+            raise CampaignError(
+                f"--out {self.out}: folder is not empty and holds no {PARAMS_FILE}; "
+                "give a new or empty folder"
+            )
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise CampaignError(f"--out {self.out}: cannot create the folder: {err}") from None
+
+    def _foreign_files(self) -> bool:
+        """Anything in ``out`` but a lock file (left by a start that died before
+        ``campaign.json`` was written)."""
+        return self.out.is_dir() and any(p.name != LOCK_FILE for p in self.out.iterdir())
+
+    def _lock(self) -> None:
+        """Take ``campaign.lock`` (exclusive, without waiting) and write this pid in it."""
+        if fcntl is None:
+            return
+        fd = os.open(self.out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        f = open(fd, "r+", encoding="ascii", errors="replace")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = f.read(32).strip() or "unknown"  # unknown: it has not written it yet
+            f.close()
+            raise CampaignError(
+                f"--out {self.out} is in use by another qr01 campaign (pid {holder}); "
+                "wait for it to end or give another --out"
+            ) from None
+        f.truncate(0)
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        self._lock_file = f
+
     def _check_or_init(self) -> None:
         pfile = self.out / PARAMS_FILE
         if pfile.exists():
@@ -147,12 +219,11 @@ class CampaignStore:
             if stored != self.params:
                 raise CampaignError(self._mismatch(stored))
         else:
-            if self.out.exists() and any(self.out.iterdir()):
+            if self._foreign_files():  # again, under the lock: another start may have won
                 raise CampaignError(
                     f"--out {self.out}: folder is not empty and holds no {PARAMS_FILE}; "
                     "give a new or empty folder"
                 )
-            self.out.mkdir(parents=True, exist_ok=True)
             tmp = pfile.with_name(pfile.name + ".tmp")
             tmp.write_text(json.dumps(self.params.to_json(), indent=2) + "\n")
             os.replace(tmp, pfile)

@@ -26,7 +26,6 @@ from qr01.campaign.scenarios import (
     parse_slope_range,
 )
 from qr01.cli.common import (
-    EXIT_BAD_INPUT,
     EXIT_ERRORED,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -34,6 +33,7 @@ from qr01.cli.common import (
     add_gear_flag,
     console,
     dump_json,
+    error,
     seed,
 )
 from qr01.cli.simulate import add_localization_flag
@@ -189,12 +189,12 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             started_ray = ray_connect(check_ray_address(args.ray))
         store = _check_inputs(args, cfg)
     except CampaignError as err:
-        console.print(f"[red]error:[/red] {err}")
         _ray_shutdown(started_ray)
-        return EXIT_BAD_INPUT
+        return error(str(err))
     try:
         return _run(args, cfg, store)
     finally:
+        store.close()  # the lock on --out is held for the campaign's life, no longer
         _ray_shutdown(started_ray)
 
 
