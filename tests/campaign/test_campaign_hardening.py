@@ -3,11 +3,14 @@ bound, the code version in campaign.json and a full disk. Each test is the defec
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pyarrow as pa
@@ -24,6 +27,8 @@ from qr01.campaign import (
 from qr01.campaign.scenarios import config_digest
 from qr01.campaign.store import deterministic
 from qr01.cli import main
+from qr01.config import ConfigError, override
+from qr01.sim.run import sim_time_budget_s
 
 N_TRIALS = 3
 SEED = 11
@@ -190,3 +195,73 @@ def test_out_that_is_a_file_is_refused(cfg, tmp_path):
     f.write_text("x")
     with pytest.raises(CampaignError, match=r"--out .* is a file"):
         CampaignStore(f, _params(cfg))
+
+
+# ------------------------------------------------------------------ 3. trial timeout
+
+
+def test_the_default_timeout_is_four_times_the_mission_budget(cfg):
+    assert cfg.campaign.trial_timeout_s is None
+    assert sim_time_budget_s(1) == 150.0  # one plane: what run_mission flies at most
+    assert runner.trial_timeout_s(cfg) == 600.0
+    assert runner.trial_timeout_s(override(cfg, campaign={"trial_timeout_s": 30.0})) == 30.0
+    with pytest.raises(ConfigError, match=re.escape("campaign.trial_timeout_s")):
+        override(cfg, campaign={"trial_timeout_s": 0.0})
+
+
+def test_the_timeout_is_not_part_of_the_config_digest(cfg):
+    """A campaign whose trials timed out resumes with a longer timeout; and the digest of an
+    older campaign.json (before the campaign section existed) still matches."""
+    tiny = override(cfg, campaign={"trial_timeout_s": 0.01})
+    assert config_digest(tiny) == config_digest(cfg)
+    assert config_digest(override(cfg, judge={"max_slide_m": 0.03})) != config_digest(cfg)
+
+
+def test_the_watchdog_stops_a_trial_in_process_and_disarms(cfg):
+    tiny = override(cfg, campaign={"trial_timeout_s": 0.05})
+    handler = signal.getsignal(signal.SIGALRM)
+    res = runner.run_trial(tiny, _params(cfg), 0)
+    assert isinstance(res, runner.TrialError) and res.reason == "timeout"
+    assert "TrialTimeoutError" in res.traceback and "0.05 s" in res.error
+    assert res.wall_s < 0.5  # stopped, not flown to the end (about 0.5 s)
+    assert signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0)
+    assert signal.getsignal(signal.SIGALRM) is handler
+    row = runner.run_trial(cfg, _params(cfg), 0)  # the next trial is not cut short
+    assert isinstance(row, dict) and row["trial"] == 0, row
+
+
+def test_the_watchdog_never_fires_inside_an_import(tmp_path, monkeypatch):
+    """Raised inside an import, the timeout left a half-initialised module (yaml, imported
+    lazily by the first trial of a worker) in sys.modules, and every later trial of that
+    worker failed with an AttributeError on it."""
+    name = "qr01_test_slow_import"
+    (tmp_path / f"{name}.py").write_text("import time\ntime.sleep(0.3)\nDONE = True\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, name, raising=False)
+    t0 = time.monotonic()
+    with pytest.raises(runner.TrialTimeoutError), runner.trial_watchdog(0.05):
+        importlib.import_module(name)  # the alarm comes in here, and waits
+        time.sleep(5.0)  # and is raised here
+    assert sys.modules[name].DONE
+    assert 0.3 <= time.monotonic() - t0 < 1.0
+    monkeypatch.delitem(sys.modules, name)
+
+
+def test_trials_past_the_timeout_are_errored_and_rerun_on_resume(
+    cfg, reference, tmp_path, capsys
+):
+    out, tiny = tmp_path / "camp", tmp_path / "tiny.toml"
+    tiny.write_text("[campaign]\ntrial_timeout_s = 0.05\n")
+    capsys.readouterr()
+    assert main([*_cli_args(out, "--workers", "2"), "--config", str(tiny)]) == 3
+    err = capsys.readouterr().err
+    assert f"{N_TRIALS} trials errored (timeout {N_TRIALS};" in err
+    for i in range(N_TRIALS):
+        record = json.loads((out / "errors" / f"trial-{i:06d}.json").read_text())
+        assert record["reason"] == "timeout", record
+    assert not list((out / "trials").glob("*.parquet"))
+    # the default timeout: every trial runs again and gives the same rows as ever
+    assert main([*_cli_args(out, "--workers", "2")]) in (0, 1)
+    with CampaignStore(out, _params(cfg)) as store:
+        assert store.errors() == []
+        assert deterministic(store.table()).equals(deterministic(reference))

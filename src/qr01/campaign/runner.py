@@ -8,6 +8,7 @@ the driver writes rows, so a task that Ray retries cannot be stored twice.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import multiprocessing as mp
@@ -27,10 +28,11 @@ from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scen
 from qr01.campaign.stats import failure_reason
 from qr01.campaign.store import CampaignStore
 from qr01.config import VehicleConfig
-from qr01.sim.run import LandingOutcome, run_mission
+from qr01.sim.run import LandingOutcome, run_mission, sim_time_budget_s
 from qr01.world import Scenario
 
 IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
+TIMEOUT_PER_SIM_BUDGET = 4.0  # wall s per simulated s of the budget: a quarter of real time
 
 
 def default_workers() -> int:
@@ -160,6 +162,67 @@ class TrialInterruptedError(RuntimeError):
     """The simulation saw a KeyboardInterrupt: its partial result must not be stored."""
 
 
+class TrialTimeoutError(BaseException):
+    """A trial ran past ``campaign.trial_timeout_s``. Not an Exception, so that no
+    ``except Exception`` in the simulation swallows it, and not a KeyboardInterrupt, which
+    ``run_mission`` turns into an "interrupted" result."""
+
+
+def trial_timeout_s(cfg: VehicleConfig) -> float:
+    """Wall time a trial may take (s): ``campaign.trial_timeout_s``, by default
+    :data:`TIMEOUT_PER_SIM_BUDGET` x the simulated-time budget of a one-plane mission."""
+    t = cfg.campaign.trial_timeout_s
+    return TIMEOUT_PER_SIM_BUDGET * sim_time_budget_s(1) if t is None else t
+
+
+IMPORT_RETRY_S = 0.01  # how soon an alarm that came during an import is tried again
+
+
+def _importing(frame: Any) -> bool:
+    """Whether ``frame`` runs inside an import (importlib's frames are on the stack)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+@contextlib.contextmanager
+def trial_watchdog(timeout_s: float) -> Iterator[None]:
+    """Raise :class:`TrialTimeoutError` in the block once ``timeout_s`` of wall time passed.
+
+    SIGALRM's handler runs in the main thread between two bytecodes, and the simulation
+    returns to Python at every physics step, so a stuck trial is stopped within a step and
+    its worker stays usable (no pool to kill and respawn). The exception is held back while
+    a module is being imported: raised there, it would leave the module half-initialised in
+    ``sys.modules`` and every later trial of the worker would fail on it. Outside the main
+    thread (where signals cannot be handled) or without ``setitimer`` there is no watchdog.
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(
+        signal, "setitimer"
+    ):
+        yield
+        return
+    armed = True
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        if not armed:  # an alarm delivered late, after the block, is ignored
+            return
+        if _importing(frame):
+            signal.setitimer(signal.ITIMER_REAL, IMPORT_RETRY_S)
+            return
+        raise TrialTimeoutError(f"trial ran past campaign.trial_timeout_s = {timeout_s:g} s")
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    try:
+        yield
+    finally:
+        armed = False
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def _worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
@@ -194,14 +257,18 @@ def run_trial(
 ) -> dict[str, Any] | TrialError:
     """Fly trial ``index`` and return its row (without the session columns).
 
-    A simulation that raises gives a :class:`TrialError` instead of a row: an exception is
-    a defect of the code or the machine, not a landing outcome, so it must neither count as
-    a failed landing nor stay in the campaign for good (a resume runs the trial again).
-    One such trial does not end the campaign.
+    A simulation that raises, or runs past :func:`trial_timeout_s`, gives a
+    :class:`TrialError` instead of a row: an exception is a defect of the code or the
+    machine, not a landing outcome, so it must neither count as a failed landing nor stay in
+    the campaign for good (a resume runs the trial again). One such trial does not end the
+    campaign.
     """
     t0 = time.perf_counter()
     try:
-        row = _fly(cfg, params, index)
+        with trial_watchdog(trial_timeout_s(cfg)):
+            row = _fly(cfg, params, index)
+    except TrialTimeoutError as err:
+        return _trial_error(index, TIMEOUT, err, t0)
     except TrialInterruptedError:
         raise
     except Exception as err:

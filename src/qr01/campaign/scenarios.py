@@ -92,9 +92,18 @@ def parse_trial(text: str, flag: str = "--trial") -> tuple[int, int]:
     return seed, index
 
 
+#: configuration sections that say how a campaign runs, not what its trials fly
+NOT_DIGESTED = frozenset({"campaign"})
+
+
 def config_digest(cfg: VehicleConfig) -> str:
-    """SHA-256 of the validated configuration: a resumed campaign must fly the same vehicle."""
-    return hashlib.sha256(cfg.model_dump_json().encode()).hexdigest()
+    """SHA-256 of the validated configuration: a resumed campaign must fly the same vehicle.
+
+    The ``campaign`` section is left out: it holds execution settings (the trial timeout),
+    which a resume may change, and without it the digest of a configuration equals the one
+    written before the section existed.
+    """
+    return hashlib.sha256(cfg.model_dump_json(exclude=set(NOT_DIGESTED)).encode()).hexdigest()
 
 
 @dataclass(frozen=True)

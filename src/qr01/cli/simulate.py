@@ -132,7 +132,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
 
     from qr01.sim.navigation import LocalizationError, check_scenario
     from qr01.sim.render import RenderError
-    from qr01.sim.run import run_mission
+    from qr01.sim.run import run_mission, sim_time_budget_s
 
     localization = getattr(args, "localization", DEFAULT_LOCALIZATION)
     try:
@@ -144,7 +144,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         out = prepare_run_folder(args.out or default_run_folder(""))
     except RunFolderError as err:
         return error(str(err))
-    budget = 60.0 + 90.0 * len(scenario.planes)
+    budget = sim_time_budget_s(len(scenario.planes))
     with Progress(
         TextColumn("[bold]{task.description}"),
         BarColumn(),

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     from rich.console import Console
 
     from qr01.cli.simulate import scenario_from_args
-    from qr01.sim.run import run_mission
+    from qr01.sim.run import run_mission, sim_time_budget_s
     from qr01.sim.view import ViewerError, ViewerFollower, display_available
     from qr01.world import ScenarioError
 
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     except ScenarioError as err:
         return error(str(err))
     follower = ViewerFollower(cfg, args.speed, args.keep_open)
-    budget = 60.0 + 90.0 * len(scenario.planes)
+    budget = sim_time_budget_s(len(scenario.planes))
     try:
         result = run_mission(cfg, scenario, args.gear, max_time_s=budget, observers=[follower])
     except ViewerError as err:

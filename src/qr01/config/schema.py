@@ -654,6 +654,22 @@ class EstimatorConfig(_Section):
     heading_gate_sd: float = Field(2.6, ge=1.0, le=100.0, description="EKF2_HDG_GATE.")
 
 
+class CampaignConfig(_Section):
+    """How ``qr01 campaign`` runs its trials, not what they fly: outside ``config_sha256``,
+    so a campaign can be resumed with other values."""
+
+    trial_timeout_s: float | None = Field(
+        None,
+        gt=0.0,
+        le=86400.0,
+        description="Wall time after which a trial is stopped and recorded as errored "
+        "(reason timeout), to be run again on resume (s). Default: 4 x the mission's "
+        "simulated-time budget (qr01.sim.run.sim_time_budget_s, 150 s for one plane), i.e. "
+        "600 s: a trial that flies its whole budget at a quarter of real time still ends "
+        "(vision-render runs at about half of real time; the other modes at 10-40x).",
+    )
+
+
 class VehicleConfig(_Section):
     """The whole vehicle: what `--config my.toml` loads."""
 
@@ -675,3 +691,4 @@ class VehicleConfig(_Section):
     px4: Px4Config = Px4Config()
     camera: CameraConfig = CameraConfig()
     estimator: EstimatorConfig = EstimatorConfig()
+    campaign: CampaignConfig = CampaignConfig()

@@ -32,7 +32,21 @@ from qr01.sim.navigation import Navigation, check_mode
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
 
-__all__ = ["PHASES", "LandingOutcome", "RunInfo", "RunResult", "SimVehicle", "run_mission"]
+__all__ = [
+    "PHASES",
+    "LandingOutcome",
+    "RunInfo",
+    "RunResult",
+    "SimVehicle",
+    "run_mission",
+    "sim_time_budget_s",
+]
+
+
+def sim_time_budget_s(n_planes: int) -> float:
+    """Simulated time a mission over ``n_planes`` planes may take at most (s): generous, a
+    landing takes about 23 s (median of a campaign)."""
+    return 60.0 + 90.0 * n_planes
 
 
 class SimVehicle:
@@ -93,7 +107,7 @@ def run_mission(
     scenario : Scenario
     gear : {"linkage", "kinematic"}, optional
     max_time_s : float, optional
-        Simulated-time budget (default: generous, per plane).
+        Simulated-time budget (default: :func:`sim_time_budget_s`).
     progress : callable, optional
         Called with (simulated time, phase name, plane number) at the mission rate.
     observers : sequence of RunObserver
@@ -116,7 +130,7 @@ def run_mission(
     targets = targets_at(scenario.planes)
     node = LandingNode(cfg, targets, SimVehicle(autopilot), sim, scenario.start_m)
     nstep = sim.control_steps
-    budget = max_time_s or 60.0 + 90.0 * len(targets)
+    budget = max_time_s or sim_time_budget_s(len(targets))
     series = SeriesRecorder()
     judge = PhysicsJudge(cfg, scenario)
     split = {"physics": 0.0, "sensing": 0.0, "control": 0.0}
