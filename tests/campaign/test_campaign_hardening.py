@@ -265,3 +265,24 @@ def test_trials_past_the_timeout_are_errored_and_rerun_on_resume(
     with CampaignStore(out, _params(cfg)) as store:
         assert store.errors() == []
         assert deterministic(store.table()).equals(deterministic(reference))
+
+
+# ----------------------------------------------------------------- 4. --workers bound
+
+
+@pytest.mark.parametrize("workers", ["100000", "0", "-3"])
+def test_workers_out_of_range_exit_2_naming_the_range(tmp_path, capsys, workers):
+    out, bound = tmp_path / "camp", runner.max_workers()
+    assert bound == runner.WORKERS_PER_CORE * runner.default_workers()
+    capsys.readouterr()
+    assert main([*_cli_args(out), "--workers", workers]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "--workers" in err and f"[1, {bound}]" in err and workers in err
+    assert not out.exists()  # refused before anything is spawned or written
+
+
+def test_run_campaign_refuses_too_many_workers(cfg, tmp_path):
+    with CampaignStore(tmp_path, _params(cfg)) as store:
+        with pytest.raises(CampaignError, match=re.escape(f"[1, {runner.max_workers()}]")):
+            run_campaign(cfg, store, workers=runner.max_workers() + 1)

@@ -33,6 +33,10 @@ from qr01.world import Scenario
 
 IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
 TIMEOUT_PER_SIM_BUDGET = 4.0  # wall s per simulated s of the budget: a quarter of real time
+# A trial keeps one core busy, so workers beyond the cores add no throughput, only start-up
+# (each spawned worker imports MuJoCo and qr01: about 1 s and 100 MB). 4x leaves room to
+# oversubscribe on purpose; --workers 100000 would try to spawn a process per trial.
+WORKERS_PER_CORE = 4
 
 
 def default_workers() -> int:
@@ -41,6 +45,28 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def max_workers() -> int:
+    """The most local workers a campaign may ask for: :data:`WORKERS_PER_CORE` per core."""
+    return WORKERS_PER_CORE * default_workers()
+
+
+def check_workers(workers: int) -> int:
+    """``workers`` if in [1, :func:`max_workers`].
+
+    Raises
+    ------
+    CampaignError
+        Naming ``--workers`` and the allowed range.
+    """
+    hi = max_workers()
+    if not 1 <= workers <= hi:
+        raise CampaignError(
+            f"--workers must be in [1, {hi}] ({WORKERS_PER_CORE} per core, "
+            f"{default_workers()} cores here: a trial is CPU-bound), got {workers}"
+        )
+    return workers
 
 
 # ---------------------------------------------------------------------------- one trial
@@ -471,7 +497,8 @@ def run_campaign(
     cfg : VehicleConfig
     store : CampaignStore
     workers : int, optional
-        Local processes (default: every core). Ignored with ``ray_address``.
+        Local processes, 1 .. :func:`max_workers` (default: every core). Ignored with
+        ``ray_address``.
     ray_address : str, optional
         Run on Ray instead: ``auto``, ``local`` (start one here) or an address.
     ray_num_cpus : int, optional
@@ -481,6 +508,11 @@ def run_campaign(
 
     A KeyboardInterrupt (Ctrl-C, or SIGTERM turned into one by the CLI) stops the workers at
     once; the rows written so far stay, the running trials rerun on resume.
+
+    Raises
+    ------
+    CampaignError
+        For ``workers`` out of range (naming ``--workers``), a bad or unreachable Ray address.
     """
     params, todo = store.params, store.todo()
     session = {"session": uuid.uuid4().hex[:12], "session_start_unix": time.time()}
@@ -492,7 +524,7 @@ def run_campaign(
         n = int(ray.cluster_resources().get("CPU", 1))
         executor, rows = f"ray:{ray_address}", ray_rows(cfg, params, todo)
     else:
-        n = max(1, min(workers or default_workers(), len(todo) or 1))
+        n = min(check_workers(workers or default_workers()), len(todo) or 1)
         executor, rows = f"local:{n}", local_rows(cfg, params, todo, n)
     t0, count, errored, interrupted = time.perf_counter(), 0, 0, False
     try:

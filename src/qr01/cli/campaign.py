@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="K",
-        help="local worker processes (default: every core)",
+        help="local worker processes, 1 .. 4 per core (default: every core)",
     )
     where.add_argument(
         "--ray",
@@ -164,12 +164,12 @@ def _progress(console):
 
 
 def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore:
-    from qr01.campaign.runner import check_ray_address
+    from qr01.campaign.runner import check_ray_address, check_workers
     from qr01.campaign.store import CampaignStore
 
     params = params_from_args(args, cfg)
-    if args.workers is not None and args.workers < 1:
-        raise CampaignError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     if args.ray is not None:
         check_ray_address(args.ray)
     return CampaignStore(args.out, params)
