@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 import pyarrow as pa
@@ -26,6 +27,7 @@ from qr01.campaign import (
 )
 from qr01.campaign.scenarios import config_digest
 from qr01.campaign.store import deterministic
+from qr01.campaign.version import CodeVersion, current_code, git_commit
 from qr01.cli import main
 from qr01.config import ConfigError, override
 from qr01.sim.run import sim_time_budget_s
@@ -286,3 +288,65 @@ def test_run_campaign_refuses_too_many_workers(cfg, tmp_path):
     with CampaignStore(tmp_path, _params(cfg)) as store:
         with pytest.raises(CampaignError, match=re.escape(f"[1, {runner.max_workers()}]")):
             run_campaign(cfg, store, workers=runner.max_workers() + 1)
+
+
+# --------------------------------------------------------------- 5. the code version
+
+
+def test_campaign_json_records_the_code_version(cfg, tmp_path):
+    with CampaignStore(tmp_path, _params(cfg)):
+        pass
+    stored = json.loads((tmp_path / "campaign.json").read_text())
+    assert stored["code_versions"] == [current_code().to_json()]
+    assert stored["code_versions"][0]["qr01_version"] == metadata.version("qr01")
+
+
+def test_the_git_commit_is_read_without_git(tmp_path):
+    """Read from .git's files (a checkout or a worktree, loose or packed refs), so nothing
+    is spawned and a copy outside a repository just has none."""
+    import qr01
+
+    root = Path(qr01.__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True
+        )
+    except FileNotFoundError:
+        pytest.skip("no git here")
+    if head.returncode != 0:
+        pytest.skip(f"{root} is not a git checkout")
+    assert current_code().git_commit == head.stdout.strip()
+    assert git_commit(tmp_path) is None  # not a repository
+    sha = "0123456789abcdef0123456789abcdef01234567"
+    (tmp_path / ".git").mkdir()
+    (tmp_path / ".git" / "HEAD").write_text("ref: refs/heads/main\n")
+    (tmp_path / ".git" / "packed-refs").write_text(f"# pack-refs\n{sha} refs/heads/main\n")
+    assert git_commit(tmp_path) == sha
+
+
+def test_resume_with_another_code_version_is_refused_unless_allowed(cfg, tmp_path, capsys):
+    out, old = tmp_path / "camp", CodeVersion("0.0.9", "feedface" * 5)
+    CampaignStore(out, _params(cfg), code=old).close()
+    capsys.readouterr()
+    assert main(_cli_args(out)) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "qr01 0.0.9 (commit feedfacefeed)" in err and f"qr01 {current_code().version}" in err
+    assert "--allow-version-change" in err
+    capsys.readouterr()
+    assert main([*_cli_args(out), "--allow-version-change", "--json"]) in (0, 1)
+    summary = json.loads(capsys.readouterr().out)
+    mixed = [old.to_json(), current_code().to_json()]
+    assert summary["code_versions"] == mixed  # the summary says the results are mixed
+    assert json.loads((out / "campaign.json").read_text())["code_versions"] == mixed
+    with CampaignStore(out, _params(cfg)):  # the new version is the one to compare with now
+        pass
+
+
+def test_a_campaign_json_without_a_version_is_refused_unless_allowed(cfg, tmp_path):
+    params = _params(cfg)
+    (tmp_path / "campaign.json").write_text(json.dumps(params.to_json()))  # as written before
+    with pytest.raises(CampaignError, match=r"records no qr01 version.*--allow-version-change"):
+        CampaignStore(tmp_path, params)
+    with CampaignStore(tmp_path, params, allow_version_change=True) as store:
+        assert store.code_versions == [CodeVersion(None, None), current_code()]

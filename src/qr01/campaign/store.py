@@ -2,7 +2,8 @@
 
 Layout of ``DIR``::
 
-    campaign.json              the CampaignParams; a resume with other values is refused
+    campaign.json              the CampaignParams and the code versions that ran it; a resume
+                               with other values, or other code, is refused
     campaign.lock              flock'ed by the instance running the campaign, holds its pid
     trials/trial-000042.parquet  one row per finished trial, written atomically
     errors/trial-000017.json   a trial that raised or timed out: no row, run again on resume
@@ -42,8 +43,10 @@ except ModuleNotFoundError:  # Windows: no flock, and no lock
     fcntl = None  # type: ignore[assignment]
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams
+from qr01.campaign.version import CodeVersion, current_code
 
 PARAMS_FILE = "campaign.json"
+CODE_KEY = "code_versions"  # in campaign.json: every code version that ran it, in order
 LOCK_FILE = "campaign.lock"
 TRIALS_DIR = "trials"
 ERRORS_DIR = "errors"
@@ -132,6 +135,11 @@ class CampaignStore:
         The campaign folder (created if missing).
     params : CampaignParams
         Written to ``campaign.json`` on first use, compared on resume.
+    allow_version_change : bool
+        Resume a campaign last run by other code (or by code that recorded no version):
+        ``campaign.json`` then lists both versions. Refused otherwise.
+    code : CodeVersion, optional
+        The code running now (default: :func:`~qr01.campaign.version.current_code`).
 
     The store holds the folder's lock until :meth:`close` (or the end of a ``with`` block).
 
@@ -140,11 +148,23 @@ class CampaignStore:
     CampaignError
         If ``out`` holds a campaign with other parameters, is a non-empty folder that is not
         a campaign, is a file, or is in use by another instance (naming ``--out``, and the pid
-        that holds the lock).
+        that holds the lock); or, without ``allow_version_change``, was last run by other
+        code (naming both versions).
     """
 
-    def __init__(self, out: Path, params: CampaignParams):
+    def __init__(
+        self,
+        out: Path,
+        params: CampaignParams,
+        *,
+        allow_version_change: bool = False,
+        code: CodeVersion | None = None,
+    ):
         self.out, self.params = Path(out), params
+        self.code = current_code() if code is None else code
+        self.allow_version_change = allow_version_change
+        #: every code version that ran the campaign, the current one last
+        self.code_versions: list[CodeVersion] = [self.code]
         self.trials_dir = self.out / TRIALS_DIR
         self.errors_dir = self.out / ERRORS_DIR
         self._lock_file: Any = None
@@ -213,22 +233,53 @@ class CampaignStore:
         pfile = self.out / PARAMS_FILE
         if pfile.exists():
             try:
-                stored = CampaignParams.from_json(json.loads(pfile.read_text()))
-            except (ValueError, TypeError, KeyError) as err:
+                d = json.loads(pfile.read_text())
+                versions = d.pop(CODE_KEY, None)
+                stored = CampaignParams.from_json(d)
+                # a campaign.json from before versions were recorded: run by unknown code
+                history = [CodeVersion.from_json(v) for v in versions or [{}]]
+            except (ValueError, TypeError, KeyError, AttributeError) as err:
                 raise CampaignError(f"--out {self.out}: unreadable {PARAMS_FILE}: {err}") from None
             if stored != self.params:
                 raise CampaignError(self._mismatch(stored))
+            self._check_code(history, recorded=versions is not None)
         else:
             if self._foreign_files():  # again, under the lock: another start may have won
                 raise CampaignError(
                     f"--out {self.out}: folder is not empty and holds no {PARAMS_FILE}; "
                     "give a new or empty folder"
                 )
-            tmp = pfile.with_name(pfile.name + ".tmp")
-            tmp.write_text(json.dumps(self.params.to_json(), indent=2) + "\n")
-            os.replace(tmp, pfile)
+            self._write_params()
         self.trials_dir.mkdir(exist_ok=True)
         self.errors_dir.mkdir(exist_ok=True)
+
+    def _write_params(self) -> None:
+        doc = self.params.to_json() | {CODE_KEY: [c.to_json() for c in self.code_versions]}
+        pfile = self.out / PARAMS_FILE
+        tmp = pfile.with_name(pfile.name + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        os.replace(tmp, pfile)
+
+    def _check_code(self, history: list[CodeVersion], recorded: bool) -> None:
+        """Refuse to resume with other code than the last that ran, unless allowed; if
+        allowed, record the new version after the others."""
+        last = history[-1]
+        if last == self.code:
+            self.code_versions = history
+            return
+        if not self.allow_version_change:
+            was = (
+                f"--out {self.out} was last run by {last}"
+                if recorded
+                else f"--out {self.out}: {PARAMS_FILE} records no qr01 version (written "
+                "before versions were recorded)"
+            )
+            raise CampaignError(
+                f"{was}, this is {self.code}: its rows would mix two code versions; pass "
+                "--allow-version-change to resume anyway, or give another --out"
+            )
+        self.code_versions = [*history, self.code]
+        self._write_params()
 
     def _mismatch(self, stored: CampaignParams) -> str:
         flags = {

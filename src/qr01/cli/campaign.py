@@ -3,6 +3,7 @@
     qr01 campaign --trials N [--slope-deg A:B] [--wind-mps W] [--noise on|off]
                   [--gear linkage|kinematic] [--localization MODE] [--seed S]
                   [--workers K | --ray ADDRESS] --out DIR [--json]
+                  [--allow-version-change]
 
 Run the same command again to resume an interrupted campaign; a resume also retries the
 trials that errored (raised or timed out).
@@ -97,6 +98,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="campaign folder; the same command resumes it",
     )
+    parser.add_argument(
+        "--allow-version-change",
+        action="store_true",
+        help="resume a campaign last run by another qr01 version or commit (refused "
+        "otherwise: the results would mix two code versions; campaign.json lists both)",
+    )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
 
@@ -172,7 +179,7 @@ def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore
         check_workers(args.workers)
     if args.ray is not None:
         check_ray_address(args.ray)
-    return CampaignStore(args.out, params)
+    return CampaignStore(args.out, params, allow_version_change=args.allow_version_change)
 
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
@@ -243,6 +250,7 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
         )
     table = store.table()
     summary = summarize(table, store.params, args.config, store.errors()) | {
+        "code_versions": [c.to_json() for c in store.code_versions],
         "interrupted": info.interrupted,
         "out": str(args.out),
     }
