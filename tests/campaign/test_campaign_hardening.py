@@ -25,8 +25,9 @@ from qr01.campaign import (
     run_campaign,
     runner,
 )
+from qr01.campaign import store as store_module
 from qr01.campaign.scenarios import config_digest
-from qr01.campaign.store import deterministic
+from qr01.campaign.store import StoreWriteError, deterministic
 from qr01.campaign.version import CodeVersion, current_code, git_commit
 from qr01.cli import main
 from qr01.config import ConfigError, override
@@ -350,3 +351,51 @@ def test_a_campaign_json_without_a_version_is_refused_unless_allowed(cfg, tmp_pa
         CampaignStore(tmp_path, params)
     with CampaignStore(tmp_path, params, allow_version_change=True) as store:
         assert store.code_versions == [CodeVersion(None, None), current_code()]
+
+
+# -------------------------------------------------------------------- 6. a full disk
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_full_disk_ends_the_campaign_with_one_line_and_exit_2(
+    cfg, reference, tmp_path, monkeypatch, capsys
+):
+    """Trial 1's temporary file is redirected to /dev/full, so its write meets the kernel's
+    own ENOSPC; before, the campaign died with a pyarrow traceback."""
+    out, full = tmp_path / "camp", tmp_path / "full"
+    full.symlink_to("/dev/full")
+    real = store_module._tmp_of
+
+    def tmp_of(path: Path) -> Path:
+        return full if path.name == "trial-000001.parquet" else real(path)
+
+    monkeypatch.setattr(store_module, "_tmp_of", tmp_of)
+    capsys.readouterr()
+    assert main([*_cli_args(out, "--workers", "1")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines()[-1] == (
+        f"error: no space left on device writing {out / 'trials' / 'trial-000001.parquet'}"
+    )
+    assert "Traceback" not in err
+    assert not full.is_symlink()  # the temporary file is gone: nothing half-written stays
+    assert sorted(p.name for p in (out / "trials").iterdir()) == ["trial-000000.parquet"]
+    monkeypatch.undo()
+    assert main(_cli_args(out)) in (0, 1)  # the row written before the disk filled is kept
+    with CampaignStore(out, _params(cfg)) as store:
+        assert deterministic(store.table()).equals(deterministic(reference))
+        assert len(set(store.table().column("session").to_pylist())) == 2
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_full_disk_while_writing_an_error_record_leaves_nothing_half_written(
+    cfg, tmp_path, monkeypatch
+):
+    full = tmp_path / "full"
+    full.symlink_to("/dev/full")
+    with CampaignStore(tmp_path / "camp", _params(cfg)) as store:
+        monkeypatch.setattr(store_module, "_tmp_of", lambda path: full)
+        with pytest.raises(StoreWriteError, match=r"^no space left on device writing .*\.json$"):
+            store.record_error({"trial": 2, "reason": "exception"})
+        assert list(store.errors_dir.iterdir()) == [] and store.errors() == []
+        assert store.todo() == list(range(N_TRIALS))
+    assert not full.is_symlink()

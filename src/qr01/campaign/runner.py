@@ -513,6 +513,9 @@ def run_campaign(
     ------
     CampaignError
         For ``workers`` out of range (naming ``--workers``), a bad or unreachable Ray address.
+    qr01.campaign.store.StoreWriteError
+        If a row or an error record cannot be written (a full disk): the workers are stopped
+        first (the running trials rerun on resume), the rows written before stay.
     """
     params, todo = store.params, store.todo()
     session = {"session": uuid.uuid4().hex[:12], "session_start_unix": time.time()}

@@ -27,6 +27,8 @@ the success rate, and runs again on resume; once it gives a row its record is re
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import re
@@ -51,6 +53,7 @@ LOCK_FILE = "campaign.lock"
 TRIALS_DIR = "trials"
 ERRORS_DIR = "errors"
 RESULTS_FILE = "results.parquet"
+SUMMARY_FILE = "summary.json"
 _TRIAL_RE = re.compile(r"^trial-(\d+)\.parquet$")
 _ERROR_RE = re.compile(r"^trial-(\d+)\.json$")
 
@@ -108,22 +111,54 @@ def deterministic(table: pa.Table) -> pa.Table:
     return table.drop_columns([c for c in VOLATILE if c in table.column_names])
 
 
+class StoreWriteError(RuntimeError):
+    """A file of the campaign folder could not be written (a full disk, a quota): the file
+    is not there, not even in part, and the rows written before it are kept."""
+
+
+_WHY = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded"}
+
+
 def _tmp_of(path: Path) -> Path:
     return path.with_name(f".{path.name}.{os.getpid()}.tmp")
 
 
-def _atomic_write_table(table: pa.Table, path: Path) -> Path:
+def _atomic_write_bytes(data: bytes, path: Path) -> Path:
+    """Write ``data`` to ``path`` whole or not at all (a temporary file, then a rename).
+
+    Raises
+    ------
+    StoreWriteError
+        ``"no space left on device writing PATH"`` (or the OS's reason) on an OSError; the
+        temporary file is removed.
+    """
     tmp = _tmp_of(path)
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            why = _WHY.get(err.errno or 0)
+            raise StoreWriteError(
+                f"{why} writing {path}" if why else f"cannot write {path}: {err}"
+            ) from err
+        raise
     return path
+
+
+def _atomic_write_table(table: pa.Table, path: Path) -> Path:
+    # serialised in memory first: the file is then written by Python, whose OSError carries
+    # the errno (pyarrow's own IO errors do not)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return _atomic_write_bytes(sink.getvalue().to_pybytes(), path)
 
 
 def _atomic_write_json(obj: dict[str, Any], path: Path) -> Path:
-    tmp = _tmp_of(path)
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
-    return path
+    return _atomic_write_bytes((json.dumps(obj, indent=2) + "\n").encode(), path)
 
 
 class CampaignStore:
@@ -255,10 +290,7 @@ class CampaignStore:
 
     def _write_params(self) -> None:
         doc = self.params.to_json() | {CODE_KEY: [c.to_json() for c in self.code_versions]}
-        pfile = self.out / PARAMS_FILE
-        tmp = pfile.with_name(pfile.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=2) + "\n")
-        os.replace(tmp, pfile)
+        _atomic_write_json(doc, self.out / PARAMS_FILE)
 
     def _check_code(self, history: list[CodeVersion], recorded: bool) -> None:
         """Refuse to resume with other code than the last that ran, unless allowed; if
@@ -373,6 +405,11 @@ class CampaignStore:
 
         An error record of the trial, from an earlier attempt, is removed after the row is
         written (a kill in between leaves a stale record, dropped by the next scan).
+
+        Raises
+        ------
+        StoreWriteError
+            If the file cannot be written (a full disk); the trial stays to do.
         """
         i = int(row["trial"])
         if i in self._done:
@@ -391,6 +428,11 @@ class CampaignStore:
         record : dict
             JSON-able, with at least ``trial`` (a
             :meth:`qr01.campaign.runner.TrialError.to_json` and the session).
+
+        Raises
+        ------
+        StoreWriteError
+            If the file cannot be written (a full disk).
         """
         i = int(record["trial"])
         if i in self._done:
@@ -409,3 +451,7 @@ class CampaignStore:
     def write_results(self) -> Path:
         """``results.parquet``: the merged table, for tools that want one file."""
         return _atomic_write_table(self.table(), self.out / RESULTS_FILE)
+
+    def write_summary(self, summary: dict[str, Any]) -> Path:
+        """``summary.json`` (atomically, as every file of the folder)."""
+        return _atomic_write_json(summary, self.out / SUMMARY_FILE)

@@ -198,8 +198,12 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     except CampaignError as err:
         _ray_shutdown(started_ray)
         return error(str(err))
+    from qr01.campaign.store import StoreWriteError
+
     try:
         return _run(args, cfg, store)
+    except StoreWriteError as err:  # a full disk: the workers are stopped, the rows kept
+        return error(str(err))
     finally:
         store.close()  # the lock on --out is held for the campaign's life, no longer
         _ray_shutdown(started_ray)
@@ -218,7 +222,6 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     from qr01.campaign.plots import plot_campaign
     from qr01.campaign.report import summarize
     from qr01.campaign.runner import default_workers, run_campaign
-    from qr01.log.store import write_json
 
     before = store.table().column("success").to_pylist()
     retry = len(store.errors())
@@ -254,9 +257,12 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
         "interrupted": info.interrupted,
         "out": str(args.out),
     }
-    files = [store.write_results(), write_json(summary, args.out / "summary.json")]
+    files = [store.write_results(), store.write_summary(summary)]
     if not args.no_plots:
-        files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
+        try:
+            files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
+        except OSError as err:  # the rows and the summary are written: only figures lack
+            return error(f"cannot write the figures in {args.out}: {err}")
     if args.json:
         dump_json(summary)
     else:
