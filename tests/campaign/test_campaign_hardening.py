@@ -399,3 +399,24 @@ def test_a_full_disk_while_writing_an_error_record_leaves_nothing_half_written(
         assert list(store.errors_dir.iterdir()) == [] and store.errors() == []
         assert store.todo() == list(range(N_TRIALS))
     assert not full.is_symlink()
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_folder_that_cannot_be_set_up_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
+    out, full = tmp_path / "camp", tmp_path / "full"
+    full.symlink_to("/dev/full")
+    real = store_module._tmp_of
+    monkeypatch.setattr(
+        store_module, "_tmp_of", lambda p: full if p.name == "campaign.json" else real(p)
+    )
+    capsys.readouterr()
+    assert main(_cli_args(out)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: no space left on device writing {out / 'campaign.json'}"
+    monkeypatch.undo()
+    (tmp_path / "odd").mkdir()
+    (tmp_path / "odd" / "campaign.lock").mkdir()  # something in the lock file's way
+    assert main(_cli_args(tmp_path / "odd")) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert f"--out {tmp_path / 'odd'}" in err and "campaign.lock" in err

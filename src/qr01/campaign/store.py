@@ -204,11 +204,14 @@ class CampaignStore:
         self.errors_dir = self.out / ERRORS_DIR
         self._lock_file: Any = None
         self._check_folder()  # before the lock: nothing is created in a folder refused here
-        self._lock()
         try:
+            self._lock()
             self._check_or_init()
             self._done = self._scan()
             self._errors = self._scan_errors()
+        except OSError as err:  # e.g. campaign.lock not a file; a full disk is StoreWriteError
+            self.close()
+            raise CampaignError(f"--out {self.out}: {err}") from None
         except BaseException:
             self.close()
             raise
@@ -248,21 +251,23 @@ class CampaignStore:
         """Take ``campaign.lock`` (exclusive, without waiting) and write this pid in it."""
         if fcntl is None:
             return
-        fd = os.open(self.out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
-        f = open(fd, "r+", encoding="ascii", errors="replace")
+        # unbuffered: nothing is left to flush at close, where a full disk would raise
+        f = open(self.out / LOCK_FILE, "a+b", buffering=0)  # a+: never truncated unlocked
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = f.read(32).strip() or "unknown"  # unknown: it has not written it yet
+            f.seek(0)
+            holder = f.read(32).decode("ascii", "replace").strip()
             f.close()
             raise CampaignError(
-                f"--out {self.out} is in use by another qr01 campaign (pid {holder}); "
+                f"--out {self.out} is in use by another qr01 campaign "
+                f"(pid {holder or 'unknown: it has not written it yet'}); "
                 "wait for it to end or give another --out"
             ) from None
-        f.truncate(0)
-        f.write(f"{os.getpid()}\n")
-        f.flush()
         self._lock_file = f
+        with contextlib.suppress(OSError):  # the pid only names the holder in a refusal
+            f.truncate(0)
+            f.write(f"{os.getpid()}\n".encode())
 
     def _check_or_init(self) -> None:
         pfile = self.out / PARAMS_FILE

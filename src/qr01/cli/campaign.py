@@ -187,6 +187,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     3 if a trial errored (raised or timed out: rerun the command to retry it), 130 if
     interrupted (the rows written so far are kept: rerun the command to resume)."""
     from qr01.campaign.runner import check_ray_address, ray_connect
+    from qr01.campaign.store import StoreWriteError
 
     started_ray = False
     try:
@@ -195,11 +196,9 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             # connect before the folder is created: a wrong address leaves nothing behind
             started_ray = ray_connect(check_ray_address(args.ray))
         store = _check_inputs(args, cfg)
-    except CampaignError as err:
+    except (CampaignError, StoreWriteError) as err:
         _ray_shutdown(started_ray)
         return error(str(err))
-    from qr01.campaign.store import StoreWriteError
-
     try:
         return _run(args, cfg, store)
     except StoreWriteError as err:  # a full disk: the workers are stopped, the rows kept
