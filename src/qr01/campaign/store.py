@@ -150,8 +150,9 @@ def _atomic_write_bytes(data: bytes, path: Path) -> Path:
 
 
 def _atomic_write_table(table: pa.Table, path: Path) -> Path:
-    # serialised in memory first: the file is then written by Python, whose OSError carries
-    # the errno (pyarrow's own IO errors do not)
+    # serialised in memory first, so that every file of the folder is written by the same
+    # code (one clean-up, one message); pyarrow's errno is not documented to be set, though
+    # on /dev/full it is (ENOSPC, "Error writing bytes to file")
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     return _atomic_write_bytes(sink.getvalue().to_pybytes(), path)
