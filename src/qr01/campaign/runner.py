@@ -8,6 +8,7 @@ the driver writes rows, so a task that Ray retries cannot be stored twice.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import multiprocessing as mp
@@ -20,17 +21,22 @@ import traceback
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
 from qr01.campaign.stats import failure_reason
 from qr01.campaign.store import CampaignStore
 from qr01.config import VehicleConfig
-from qr01.sim.run import LandingOutcome, run_mission
+from qr01.sim.run import LandingOutcome, run_mission, sim_time_budget_s
 from qr01.world import Scenario
 
 IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
+TIMEOUT_PER_SIM_BUDGET = 4.0  # wall s per simulated s of the budget: a quarter of real time
+# A trial keeps one core busy, so workers beyond the cores add no throughput, only start-up
+# (each spawned worker imports MuJoCo and qr01: about 1 s and 100 MB). 4x leaves room to
+# oversubscribe on purpose; --workers 100000 would try to spawn a process per trial.
+WORKERS_PER_CORE = 4
 
 
 def default_workers() -> int:
@@ -39,6 +45,28 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+def max_workers() -> int:
+    """The most local workers a campaign may ask for: :data:`WORKERS_PER_CORE` per core."""
+    return WORKERS_PER_CORE * default_workers()
+
+
+def check_workers(workers: int) -> int:
+    """``workers`` if in [1, :func:`max_workers`].
+
+    Raises
+    ------
+    CampaignError
+        Naming ``--workers`` and the allowed range.
+    """
+    hi = max_workers()
+    if not 1 <= workers <= hi:
+        raise CampaignError(
+            f"--workers must be in [1, {hi}] ({WORKERS_PER_CORE} per core, "
+            f"{default_workers()} cores here: a trial is CPU-bound), got {workers}"
+        )
+    return workers
 
 
 # ---------------------------------------------------------------------------- one trial
@@ -115,49 +143,165 @@ def max_horizontal_error_m(series: dict[str, Any]) -> float | None:
     return float(e.max()) if e.size else None
 
 
-def _error_columns(err: BaseException) -> dict[str, Any]:
-    """A trial whose simulation raised: a failed trial, with the exception as its reason."""
-    text = f"exception: {type(err).__name__}: {err}"
-    return {
-        "success": False,
-        "attempted": True,
-        "landed": False,
-        "failure": text,
-        "failure_reason": f"exception: {type(err).__name__}",
-        "pad_left_contact": False,
-        "pad_right_contact": False,
-    }
+EXCEPTION, TIMEOUT = "exception", "timeout"  # why a trial errored
+
+
+@dataclass(frozen=True)
+class TrialError:
+    """A trial that gave no landing outcome: its simulation raised, or ran out of time.
+
+    Not a row: it is kept apart from the outcomes (``errors/`` in the campaign folder), so
+    it does not count as a landing failure, and a resume runs the trial again.
+
+    Attributes
+    ----------
+    trial : int
+        The trial index.
+    reason : {"exception", "timeout"}
+        Why there is no outcome.
+    error : str
+        ``Type: message`` of the exception.
+    traceback : str
+        The formatted traceback, where in the simulation it happened.
+    wall_s : float
+        Wall time of the attempt in its worker (s).
+    worker : str
+        ``host:pid`` that ran it.
+    finished_unix : float
+        When the attempt ended (Unix s).
+    """
+
+    trial: int
+    reason: str
+    error: str
+    traceback: str
+    wall_s: float
+    worker: str
+    finished_unix: float
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON object (``errors/trial-NNNNNN.json``, with the session added)."""
+        return asdict(self)
 
 
 class TrialInterruptedError(RuntimeError):
     """The simulation saw a KeyboardInterrupt: its partial result must not be stored."""
 
 
-def run_trial(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[str, Any]:
-    """Fly trial ``index`` and return its row (without the session columns).
+class TrialTimeoutError(BaseException):
+    """A trial ran past ``campaign.trial_timeout_s``. Not an Exception, so that no
+    ``except Exception`` in the simulation swallows it, and not a KeyboardInterrupt, which
+    ``run_mission`` turns into an "interrupted" result."""
 
-    An exception inside the simulation is recorded as a failed trial (it is deterministic
-    given the scenario, so it is an outcome, and one bad trial must not end a long campaign).
+
+def trial_timeout_s(cfg: VehicleConfig) -> float:
+    """Wall time a trial may take (s): ``campaign.trial_timeout_s``, by default
+    :data:`TIMEOUT_PER_SIM_BUDGET` x the simulated-time budget of a one-plane mission."""
+    t = cfg.campaign.trial_timeout_s
+    return TIMEOUT_PER_SIM_BUDGET * sim_time_budget_s(1) if t is None else t
+
+
+IMPORT_RETRY_S = 0.01  # how soon an alarm that came during an import is tried again
+
+
+def _importing(frame: Any) -> bool:
+    """Whether ``frame`` runs inside an import (importlib's frames are on the stack)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
+
+
+@contextlib.contextmanager
+def trial_watchdog(timeout_s: float) -> Iterator[None]:
+    """Raise :class:`TrialTimeoutError` in the block once ``timeout_s`` of wall time passed.
+
+    SIGALRM's handler runs in the main thread between two bytecodes, and the simulation
+    returns to Python at every physics step, so a stuck trial is stopped within a step and
+    its worker stays usable (no pool to kill and respawn). The exception is held back while
+    a module is being imported: raised there, it would leave the module half-initialised in
+    ``sys.modules`` and every later trial of the worker would fail on it. Outside the main
+    thread (where signals cannot be handled) or without ``setitimer`` there is no watchdog.
     """
-    t0 = time.perf_counter()
+    if threading.current_thread() is not threading.main_thread() or not hasattr(
+        signal, "setitimer"
+    ):
+        yield
+        return
+    armed = True
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        if not armed:  # an alarm delivered late, after the block, is ignored
+            return
+        if _importing(frame):
+            signal.setitimer(signal.ITIMER_REAL, IMPORT_RETRY_S)
+            return
+        raise TrialTimeoutError(f"trial ran past campaign.trial_timeout_s = {timeout_s:g} s")
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    try:
+        yield
+    finally:
+        armed = False
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _trial_error(index: int, reason: str, err: BaseException, t0: float) -> TrialError:
+    return TrialError(
+        trial=index,
+        reason=reason,
+        error=f"{type(err).__name__}: {err}",
+        traceback="".join(traceback.format_exception(err)),
+        wall_s=time.perf_counter() - t0,
+        worker=_worker_name(),
+        finished_unix=time.time(),
+    )
+
+
+def _fly(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[str, Any]:
+    """Trial ``index``'s scenario and outcome columns; raises whatever the simulation raises."""
     sc = campaign_scenario(params, index)
     row = scenario_columns(params, index, sc)
+    result = run_mission(cfg, sc, params.gear, localization=params.localization)
+    if result.interrupted:
+        raise TrialInterruptedError(f"trial {index} interrupted")
+    row |= outcome_columns(result.landings[0])
+    row["est_error_max_m"] = max_horizontal_error_m(result.series)
+    row["sim_time_s"] = result.sim_time_s
+    return row
+
+
+def run_trial(
+    cfg: VehicleConfig, params: CampaignParams, index: int
+) -> dict[str, Any] | TrialError:
+    """Fly trial ``index`` and return its row (without the session columns).
+
+    A simulation that raises, or runs past :func:`trial_timeout_s`, gives a
+    :class:`TrialError` instead of a row: an exception is a defect of the code or the
+    machine, not a landing outcome, so it must neither count as a failed landing nor stay in
+    the campaign for good (a resume runs the trial again). One such trial does not end the
+    campaign.
+    """
+    t0 = time.perf_counter()
     try:
-        result = run_mission(cfg, sc, params.gear, localization=params.localization)
+        with trial_watchdog(trial_timeout_s(cfg)):
+            row = _fly(cfg, params, index)
+    except TrialTimeoutError as err:
+        return _trial_error(index, TIMEOUT, err, t0)
+    except TrialInterruptedError:
+        raise
     except Exception as err:
-        traceback.print_exc()
-        row |= _error_columns(err)
-        sim_time = None
-    else:
-        if result.interrupted:
-            raise TrialInterruptedError(f"trial {index} interrupted")
-        row |= outcome_columns(result.landings[0])
-        row["est_error_max_m"] = max_horizontal_error_m(result.series)
-        sim_time = result.sim_time_s
+        return _trial_error(index, EXCEPTION, err, t0)
     row |= {
-        "sim_time_s": sim_time,
         "wall_s": time.perf_counter() - t0,
-        "worker": f"{socket.gethostname()}:{os.getpid()}",
+        "worker": _worker_name(),
         "finished_unix": time.time(),
     }
     return row
@@ -184,7 +328,7 @@ def _exit_with_parent(ppid: int, period_s: float = 0.5) -> None:
     os._exit(1)
 
 
-def _run_in_worker(index: int) -> dict[str, Any]:
+def _run_in_worker(index: int) -> dict[str, Any] | TrialError:
     return run_trial(_WORKER["cfg"], _WORKER["params"], index)
 
 
@@ -201,8 +345,9 @@ def _kill_pool(pool: ProcessPoolExecutor) -> None:
 
 def local_rows(
     cfg: VehicleConfig, params: CampaignParams, indices: Iterable[int], workers: int
-) -> Iterator[dict[str, Any]]:
-    """Rows of ``indices`` in completion order, from ``workers`` spawned processes."""
+) -> Iterator[dict[str, Any] | TrialError]:
+    """Rows (or errors) of ``indices`` in completion order, from ``workers`` spawned
+    processes."""
     # spawn, not fork: the driver runs threads (rich's refresh, the pool's manager) and fork
     # with threads can deadlock; spawn also behaves the same on macOS and Windows
     pool = ProcessPoolExecutor(
@@ -291,8 +436,9 @@ def ray_connect(address: str, num_cpus: int | None = None) -> bool:
 
 def ray_rows(
     cfg: VehicleConfig, params: CampaignParams, indices: Iterable[int]
-) -> Iterator[dict[str, Any]]:
-    """Rows of ``indices`` in completion order, as Ray tasks on the connected cluster."""
+) -> Iterator[dict[str, Any] | TrialError]:
+    """Rows (or errors) of ``indices`` in completion order, as Ray tasks on the connected
+    cluster."""
     import ray
 
     task = ray.remote(num_cpus=1)(run_trial)
@@ -321,13 +467,18 @@ def ray_rows(
 
 @dataclass
 class SessionInfo:
-    """How this invocation ran: what ``trials_per_minute`` of a fresh run is measured on."""
+    """How this invocation ran: what ``trials_per_minute`` of a fresh run is measured on.
+
+    ``trials_run`` counts the rows written (landing outcomes), ``trials_errored`` the trials
+    that raised or timed out (recorded in ``errors/``, run again on resume).
+    """
 
     executor: str
     workers: int
     trials_run: int
     wall_s: float
     interrupted: bool
+    trials_errored: int = 0
 
 
 def run_campaign(
@@ -337,7 +488,7 @@ def run_campaign(
     workers: int | None = None,
     ray_address: str | None = None,
     ray_num_cpus: int | None = None,
-    on_row: Callable[[dict[str, Any]], None] | None = None,
+    on_row: Callable[[dict[str, Any] | TrialError], None] | None = None,
 ) -> SessionInfo:
     """Run every trial of ``store`` not finished yet, appending each row as it finishes.
 
@@ -346,16 +497,25 @@ def run_campaign(
     cfg : VehicleConfig
     store : CampaignStore
     workers : int, optional
-        Local processes (default: every core). Ignored with ``ray_address``.
+        Local processes, 1 .. :func:`max_workers` (default: every core). Ignored with
+        ``ray_address``.
     ray_address : str, optional
         Run on Ray instead: ``auto``, ``local`` (start one here) or an address.
     ray_num_cpus : int, optional
         CPUs of a ``local`` Ray cluster (default: every core).
     on_row : callable, optional
-        Called with each row after it is written (progress).
+        Called with each row, or :class:`TrialError`, after it is written (progress).
 
     A KeyboardInterrupt (Ctrl-C, or SIGTERM turned into one by the CLI) stops the workers at
     once; the rows written so far stay, the running trials rerun on resume.
+
+    Raises
+    ------
+    CampaignError
+        For ``workers`` out of range (naming ``--workers``), a bad or unreachable Ray address.
+    qr01.campaign.store.StoreWriteError
+        If a row or an error record cannot be written (a full disk): the workers are stopped
+        first (the running trials rerun on resume), the rows written before stay.
     """
     params, todo = store.params, store.todo()
     session = {"session": uuid.uuid4().hex[:12], "session_start_unix": time.time()}
@@ -367,16 +527,20 @@ def run_campaign(
         n = int(ray.cluster_resources().get("CPU", 1))
         executor, rows = f"ray:{ray_address}", ray_rows(cfg, params, todo)
     else:
-        n = max(1, min(workers or default_workers(), len(todo) or 1))
+        n = min(check_workers(workers or default_workers()), len(todo) or 1)
         executor, rows = f"local:{n}", local_rows(cfg, params, todo, n)
-    t0, count, interrupted = time.perf_counter(), 0, False
+    t0, count, errored, interrupted = time.perf_counter(), 0, 0, False
     try:
-        for row in rows:
-            row |= session | {"executor": executor}
-            store.append(row)
-            count += 1
+        for res in rows:
+            if isinstance(res, TrialError):
+                store.record_error(res.to_json() | session | {"executor": executor})
+                errored += 1
+            else:
+                res |= session | {"executor": executor}
+                store.append(res)
+                count += 1
             if on_row is not None:
-                on_row(row)
+                on_row(res)
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -385,4 +549,4 @@ def run_campaign(
             import ray
 
             ray.shutdown()
-    return SessionInfo(executor, n, count, time.perf_counter() - t0, interrupted)
+    return SessionInfo(executor, n, count, time.perf_counter() - t0, interrupted, errored)

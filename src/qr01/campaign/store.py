@@ -2,8 +2,11 @@
 
 Layout of ``DIR``::
 
-    campaign.json              the CampaignParams; a resume with other values is refused
+    campaign.json              the CampaignParams and the code versions that ran it; a resume
+                               with other values, or other code, is refused
+    campaign.lock              flock'ed by the instance running the campaign, holds its pid
     trials/trial-000042.parquet  one row per finished trial, written atomically
+    errors/trial-000017.json   a trial that raised or timed out: no row, run again on resume
     results.parquet            every row, sorted by trial (rewritten at the end of each run)
 
 A trial file appears under its final name only once complete (write to a temporary name, then
@@ -11,10 +14,21 @@ A trial file appears under its final name only once complete (write to a tempora
 whole rows only. The finished trials are the names present; a resume runs the rest, so no
 trial is lost or written twice. A file that does not read back (a power cut before the data
 reached the disk) is dropped with a warning and its trial runs again.
+
+One instance at a time: the store holds an exclusive ``flock`` on ``campaign.lock`` from
+before it looks at the folder until :meth:`CampaignStore.close`, so a second instance on the
+same folder is refused instead of deleting the first one's temporary files as "left over".
+The kernel releases the lock when its holder dies, even by ``kill -9``.
+
+An errored trial (its simulation raised, or ran past ``campaign.trial_timeout_s``) is no
+landing outcome: it gets a JSON record with the traceback instead of a row, is not counted in
+the success rate, and runs again on resume; once it gives a row its record is removed.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import re
@@ -25,12 +39,23 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+try:
+    import fcntl
+except ModuleNotFoundError:  # Windows: no flock, and no lock
+    fcntl = None  # type: ignore[assignment]
+
 from qr01.campaign.scenarios import CampaignError, CampaignParams
+from qr01.campaign.version import CodeVersion, current_code
 
 PARAMS_FILE = "campaign.json"
+CODE_KEY = "code_versions"  # in campaign.json: every code version that ran it, in order
+LOCK_FILE = "campaign.lock"
 TRIALS_DIR = "trials"
+ERRORS_DIR = "errors"
 RESULTS_FILE = "results.parquet"
+SUMMARY_FILE = "summary.json"
 _TRIAL_RE = re.compile(r"^trial-(\d+)\.parquet$")
+_ERROR_RE = re.compile(r"^trial-(\d+)\.json$")
 
 _f, _i, _b, _s = pa.float64(), pa.int64(), pa.bool_(), pa.string()
 # (name, type, unit or meaning); a fixed schema so that a row of Nones keeps its types
@@ -86,11 +111,55 @@ def deterministic(table: pa.Table) -> pa.Table:
     return table.drop_columns([c for c in VOLATILE if c in table.column_names])
 
 
-def _atomic_write_table(table: pa.Table, path: Path) -> Path:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
+class StoreWriteError(RuntimeError):
+    """A file of the campaign folder could not be written (a full disk, a quota): the file
+    is not there, not even in part, and the rows written before it are kept."""
+
+
+_WHY = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded"}
+
+
+def _tmp_of(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def _atomic_write_bytes(data: bytes, path: Path) -> Path:
+    """Write ``data`` to ``path`` whole or not at all (a temporary file, then a rename).
+
+    Raises
+    ------
+    StoreWriteError
+        ``"no space left on device writing PATH"`` (or the OS's reason) on an OSError; the
+        temporary file is removed.
+    """
+    tmp = _tmp_of(path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            why = _WHY.get(err.errno or 0)
+            raise StoreWriteError(
+                f"{why} writing {path}" if why else f"cannot write {path}: {err}"
+            ) from err
+        raise
     return path
+
+
+def _atomic_write_table(table: pa.Table, path: Path) -> Path:
+    # serialised in memory first, so that every file of the folder is written by the same
+    # code (one clean-up, one message); pyarrow's errno is not documented to be set, though
+    # on /dev/full it is (ENOSPC, "Error writing bytes to file")
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return _atomic_write_bytes(sink.getvalue().to_pybytes(), path)
+
+
+def _atomic_write_json(obj: dict[str, Any], path: Path) -> Path:
+    return _atomic_write_bytes((json.dumps(obj, indent=2) + "\n").encode(), path)
 
 
 class CampaignStore:
@@ -102,41 +171,153 @@ class CampaignStore:
         The campaign folder (created if missing).
     params : CampaignParams
         Written to ``campaign.json`` on first use, compared on resume.
+    allow_version_change : bool
+        Resume a campaign last run by other code (or by code that recorded no version):
+        ``campaign.json`` then lists both versions. Refused otherwise.
+    code : CodeVersion, optional
+        The code running now (default: :func:`~qr01.campaign.version.current_code`).
+
+    The store holds the folder's lock until :meth:`close` (or the end of a ``with`` block).
 
     Raises
     ------
     CampaignError
-        If ``out`` holds a campaign with other parameters, or is a non-empty folder that is not
-        a campaign (naming ``--out``).
+        If ``out`` holds a campaign with other parameters, is a non-empty folder that is not
+        a campaign, is a file, or is in use by another instance (naming ``--out``, and the pid
+        that holds the lock); or, without ``allow_version_change``, was last run by other
+        code (naming both versions).
     """
 
-    def __init__(self, out: Path, params: CampaignParams):
+    def __init__(
+        self,
+        out: Path,
+        params: CampaignParams,
+        *,
+        allow_version_change: bool = False,
+        code: CodeVersion | None = None,
+    ):
         self.out, self.params = Path(out), params
+        self.code = current_code() if code is None else code
+        self.allow_version_change = allow_version_change
+        #: every code version that ran the campaign, the current one last
+        self.code_versions: list[CodeVersion] = [self.code]
         self.trials_dir = self.out / TRIALS_DIR
-        self._check_or_init()
-        self._done = self._scan()
+        self.errors_dir = self.out / ERRORS_DIR
+        self._lock_file: Any = None
+        self._check_folder()  # before the lock: nothing is created in a folder refused here
+        try:
+            self._lock()
+            self._check_or_init()
+            self._done = self._scan()
+            self._errors = self._scan_errors()
+        except OSError as err:  # e.g. campaign.lock not a file; a full disk is StoreWriteError
+            self.close()
+            raise CampaignError(f"--out {self.out}: {err}") from None
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the folder's lock (the rows are on disk already)."""
+        if self._lock_file is not None:
+            self._lock_file.close()  # closing the last descriptor releases the flock
+            self._lock_file = None
+
+    def __enter__(self) -> CampaignStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ setup
+    def _check_folder(self) -> None:
+        if self.out.exists() and not self.out.is_dir():
+            raise CampaignError(f"--out {self.out} is a file, not a folder")
+        if not (self.out / PARAMS_FILE).exists() and self._foreign_files():
+            raise CampaignError(
+                f"--out {self.out}: folder is not empty and holds no {PARAMS_FILE}; "
+                "give a new or empty folder"
+            )
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise CampaignError(f"--out {self.out}: cannot create the folder: {err}") from None
+
+    def _foreign_files(self) -> bool:
+        """Anything in ``out`` but a lock file (left by a start that died before
+        ``campaign.json`` was written)."""
+        return self.out.is_dir() and any(p.name != LOCK_FILE for p in self.out.iterdir())
+
+    def _lock(self) -> None:
+        """Take ``campaign.lock`` (exclusive, without waiting) and write this pid in it."""
+        if fcntl is None:
+            return
+        # unbuffered: nothing is left to flush at close, where a full disk would raise
+        f = open(self.out / LOCK_FILE, "a+b", buffering=0)  # a+: never truncated unlocked
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read(32).decode("ascii", "replace").strip()
+            f.close()
+            raise CampaignError(
+                f"--out {self.out} is in use by another qr01 campaign "
+                f"(pid {holder or 'unknown: it has not written it yet'}); "
+                "wait for it to end or give another --out"
+            ) from None
+        self._lock_file = f
+        with contextlib.suppress(OSError):  # the pid only names the holder in a refusal
+            f.truncate(0)
+            f.write(f"{os.getpid()}\n".encode())
+
     def _check_or_init(self) -> None:
         pfile = self.out / PARAMS_FILE
         if pfile.exists():
             try:
-                stored = CampaignParams.from_json(json.loads(pfile.read_text()))
-            except (ValueError, TypeError, KeyError) as err:
+                d = json.loads(pfile.read_text())
+                versions = d.pop(CODE_KEY, None)
+                stored = CampaignParams.from_json(d)
+                # a campaign.json from before versions were recorded: run by unknown code
+                history = [CodeVersion.from_json(v) for v in versions or [{}]]
+            except (ValueError, TypeError, KeyError, AttributeError) as err:
                 raise CampaignError(f"--out {self.out}: unreadable {PARAMS_FILE}: {err}") from None
             if stored != self.params:
                 raise CampaignError(self._mismatch(stored))
+            self._check_code(history, recorded=versions is not None)
         else:
-            if self.out.exists() and any(self.out.iterdir()):
+            if self._foreign_files():  # again, under the lock: another start may have won
                 raise CampaignError(
                     f"--out {self.out}: folder is not empty and holds no {PARAMS_FILE}; "
                     "give a new or empty folder"
                 )
-            self.out.mkdir(parents=True, exist_ok=True)
-            tmp = pfile.with_name(pfile.name + ".tmp")
-            tmp.write_text(json.dumps(self.params.to_json(), indent=2) + "\n")
-            os.replace(tmp, pfile)
+            self._write_params()
         self.trials_dir.mkdir(exist_ok=True)
+        self.errors_dir.mkdir(exist_ok=True)
+
+    def _write_params(self) -> None:
+        doc = self.params.to_json() | {CODE_KEY: [c.to_json() for c in self.code_versions]}
+        _atomic_write_json(doc, self.out / PARAMS_FILE)
+
+    def _check_code(self, history: list[CodeVersion], recorded: bool) -> None:
+        """Refuse to resume with other code than the last that ran, unless allowed; if
+        allowed, record the new version after the others."""
+        last = history[-1]
+        if last == self.code:
+            self.code_versions = history
+            return
+        if not self.allow_version_change:
+            was = (
+                f"--out {self.out} was last run by {last}"
+                if recorded
+                else f"--out {self.out}: {PARAMS_FILE} records no qr01 version (written "
+                "before versions were recorded)"
+            )
+            raise CampaignError(
+                f"{was}, this is {self.code}: its rows would mix two code versions; pass "
+                "--allow-version-change to resume anyway, or give another --out"
+            )
+        self.code_versions = [*history, self.code]
+        self._write_params()
 
     def _mismatch(self, stored: CampaignParams) -> str:
         flags = {
@@ -183,6 +364,26 @@ class CampaignStore:
             done.add(int(m.group(1)))
         return done
 
+    def _scan_errors(self) -> dict[int, dict[str, Any]]:
+        errors: dict[int, dict[str, Any]] = {}
+        for p in self.errors_dir.iterdir():
+            m = _ERROR_RE.match(p.name)
+            if m is None:
+                if p.name.endswith(".tmp"):
+                    p.unlink(missing_ok=True)
+                continue
+            i = int(m.group(1))
+            if i in self._done:  # the retry's row was written, then a kill came
+                p.unlink(missing_ok=True)
+                continue
+            try:
+                errors[i] = json.loads(p.read_text())
+            except (OSError, ValueError) as err:
+                # only a record: the trial has no row, so it runs again either way
+                warnings.warn(f"dropping unreadable {p} ({err})", stacklevel=2)
+                p.unlink(missing_ok=True)
+        return errors
+
     # ------------------------------------------------------------------ rows
     @property
     def done(self) -> set[int]:
@@ -190,20 +391,62 @@ class CampaignStore:
         return set(self._done)
 
     def todo(self) -> list[int]:
-        """Indices still to run, ascending."""
+        """Indices still to run, ascending: the errored trials among them."""
         return [i for i in range(self.params.trials) if i not in self._done]
+
+    def errors(self) -> list[dict[str, Any]]:
+        """The records of the errored trials (no row yet), sorted by trial."""
+        return [self._errors[i] for i in sorted(self._errors)]
 
     def path_of(self, index: int) -> Path:
         """The file of trial ``index``."""
         return self.trials_dir / f"trial-{index:06d}.parquet"
 
+    def error_path_of(self, index: int) -> Path:
+        """The error record of trial ``index``."""
+        return self.errors_dir / f"trial-{index:06d}.json"
+
     def append(self, row: dict[str, Any]) -> Path:
-        """Write one finished trial (atomically); a trial is written at most once."""
+        """Write one finished trial (atomically); a trial is written at most once.
+
+        An error record of the trial, from an earlier attempt, is removed after the row is
+        written (a kill in between leaves a stale record, dropped by the next scan).
+
+        Raises
+        ------
+        StoreWriteError
+            If the file cannot be written (a full disk); the trial stays to do.
+        """
         i = int(row["trial"])
         if i in self._done:
             raise RuntimeError(f"trial {i} is already in {self.trials_dir}")
         path = _atomic_write_table(pa.Table.from_pylist([row], schema=SCHEMA), self.path_of(i))
         self._done.add(i)
+        if self._errors.pop(i, None) is not None:
+            self.error_path_of(i).unlink(missing_ok=True)
+        return path
+
+    def record_error(self, record: dict[str, Any]) -> Path:
+        """Write (atomically) the record of a trial that errored, counting its attempts.
+
+        Parameters
+        ----------
+        record : dict
+            JSON-able, with at least ``trial`` (a
+            :meth:`qr01.campaign.runner.TrialError.to_json` and the session).
+
+        Raises
+        ------
+        StoreWriteError
+            If the file cannot be written (a full disk).
+        """
+        i = int(record["trial"])
+        if i in self._done:
+            raise RuntimeError(f"trial {i} is already in {self.trials_dir}")
+        attempts = int(self._errors.get(i, {}).get("attempts", 0)) + 1
+        rec = {**record, "attempts": attempts}
+        path = _atomic_write_json(rec, self.error_path_of(i))
+        self._errors[i] = rec
         return path
 
     def table(self) -> pa.Table:
@@ -214,3 +457,7 @@ class CampaignStore:
     def write_results(self) -> Path:
         """``results.parquet``: the merged table, for tools that want one file."""
         return _atomic_write_table(self.table(), self.out / RESULTS_FILE)
+
+    def write_summary(self, summary: dict[str, Any]) -> Path:
+        """``summary.json`` (atomically, as every file of the folder)."""
+        return _atomic_write_json(summary, self.out / SUMMARY_FILE)

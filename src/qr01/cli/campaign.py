@@ -3,8 +3,10 @@
     qr01 campaign --trials N [--slope-deg A:B] [--wind-mps W] [--noise on|off]
                   [--gear linkage|kinematic] [--localization MODE] [--seed S]
                   [--workers K | --ray ADDRESS] --out DIR [--json]
+                  [--allow-version-change]
 
-Run the same command again to resume an interrupted campaign.
+Run the same command again to resume an interrupted campaign; a resume also retries the
+trials that errored (raised or timed out).
 """
 
 from __future__ import annotations
@@ -25,19 +27,21 @@ from qr01.campaign.scenarios import (
     parse_slope_range,
 )
 from qr01.cli.common import (
-    EXIT_BAD_INPUT,
+    EXIT_ERRORED,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,
     add_gear_flag,
     console,
     dump_json,
+    error,
     seed,
 )
 from qr01.cli.simulate import add_localization_flag
 from qr01.config import VehicleConfig
 
 if TYPE_CHECKING:
+    from qr01.campaign.runner import TrialError
     from qr01.campaign.store import CampaignStore
 
 
@@ -78,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         metavar="K",
-        help="local worker processes (default: every core)",
+        help="local worker processes, 1 .. 4 per core (default: every core)",
     )
     where.add_argument(
         "--ray",
@@ -93,6 +97,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         required=True,
         metavar="DIR",
         help="campaign folder; the same command resumes it",
+    )
+    parser.add_argument(
+        "--allow-version-change",
+        action="store_true",
+        help="resume a campaign last run by another qr01 version or commit (refused "
+        "otherwise: the results would mix two code versions; campaign.json lists both)",
     )
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
 
@@ -148,7 +158,10 @@ def _progress(console):
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("[green]{task.fields[ok]} ok[/green] [red]{task.fields[failed]} failed[/red]"),
+        TextColumn(
+            "[green]{task.fields[ok]} ok[/green] [red]{task.fields[failed]} failed[/red]"
+            " [magenta]{task.fields[errored]} errored[/magenta]"
+        ),
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
@@ -158,21 +171,23 @@ def _progress(console):
 
 
 def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore:
-    from qr01.campaign.runner import check_ray_address
+    from qr01.campaign.runner import check_ray_address, check_workers
     from qr01.campaign.store import CampaignStore
 
     params = params_from_args(args, cfg)
-    if args.workers is not None and args.workers < 1:
-        raise CampaignError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers)
     if args.ray is not None:
         check_ray_address(args.ray)
-    return CampaignStore(args.out, params)
+    return CampaignStore(args.out, params, allow_version_change=args.allow_version_change)
 
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     """``qr01 campaign``: exit 0 if every trial succeeded, 1 if any failed, 2 on bad input,
-    130 if interrupted (the rows written so far are kept: rerun the command to resume)."""
+    3 if a trial errored (raised or timed out: rerun the command to retry it), 130 if
+    interrupted (the rows written so far are kept: rerun the command to resume)."""
     from qr01.campaign.runner import check_ray_address, ray_connect
+    from qr01.campaign.store import StoreWriteError
 
     started_ray = False
     try:
@@ -181,13 +196,15 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             # connect before the folder is created: a wrong address leaves nothing behind
             started_ray = ray_connect(check_ray_address(args.ray))
         store = _check_inputs(args, cfg)
-    except CampaignError as err:
-        console.print(f"[red]error:[/red] {err}")
+    except (CampaignError, StoreWriteError) as err:
         _ray_shutdown(started_ray)
-        return EXIT_BAD_INPUT
+        return error(str(err))
     try:
         return _run(args, cfg, store)
+    except StoreWriteError as err:  # a full disk: the workers are stopped, the rows kept
+        return error(str(err))
     finally:
+        store.close()  # the lock on --out is held for the campaign's life, no longer
         _ray_shutdown(started_ray)
 
 
@@ -204,11 +221,14 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     from qr01.campaign.plots import plot_campaign
     from qr01.campaign.report import summarize
     from qr01.campaign.runner import default_workers, run_campaign
-    from qr01.log.store import write_json
 
     before = store.table().column("success").to_pylist()
-    if before:
-        console.print(f"resuming {args.out}: {len(before)}/{store.params.trials} trials done")
+    retry = len(store.errors())
+    if before or retry:
+        console.print(
+            f"resuming {args.out}: {len(before)}/{store.params.trials} trials done"
+            + (f", retrying {retry} errored" if retry else "")
+        )
     with sigterm_as_interrupt(), _progress(console) as bar:
         task = bar.add_task(
             "campaign",
@@ -216,10 +236,11 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
             completed=len(before),
             ok=sum(before),
             failed=len(before) - sum(before),
+            errored=0,
         )
 
-        def on_row(row: dict[str, Any]) -> None:
-            key = "ok" if row["success"] else "failed"
+        def on_row(row: dict[str, Any] | TrialError) -> None:
+            key = "errored" if not isinstance(row, dict) else "ok" if row["success"] else "failed"
             bar.update(task, advance=1, **{key: bar.tasks[task].fields[key] + 1})
 
         info = run_campaign(
@@ -230,25 +251,51 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
             on_row=on_row,
         )
     table = store.table()
-    summary = summarize(table, store.params, args.config) | {
+    summary = summarize(table, store.params, args.config, store.errors()) | {
+        "code_versions": [c.to_json() for c in store.code_versions],
         "interrupted": info.interrupted,
         "out": str(args.out),
     }
-    files = [store.write_results(), write_json(summary, args.out / "summary.json")]
+    files = [store.write_results(), store.write_summary(summary)]
     if not args.no_plots:
-        files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
+        try:
+            files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
+        except OSError as err:  # the rows and the summary are written: only figures lack
+            return error(f"cannot write the figures in {args.out}: {err}")
     if args.json:
         dump_json(summary)
     else:
         _print_report(Console(), summary, info.executor)
         console.print(f"campaign folder: {args.out}/ ({len(files)} files + trials/)")
+    if summary["errored"]:
+        _print_errored(summary, args.out)
     if info.interrupted:
         console.print(
             f"[yellow]interrupted[/yellow] after {summary['trials']}/{store.params.trials} "
             "trials: run the same command to resume"
         )
         return EXIT_INTERRUPTED
+    if summary["errored"]:
+        return EXIT_ERRORED
     return EXIT_OK if summary["succeeded"] == summary["trials"] else EXIT_FAILED
+
+
+def _print_errored(summary: dict[str, Any], out: Path) -> None:
+    """One line on stderr: how many trials have no outcome, why, and what to do."""
+    from collections import Counter
+
+    entries = summary["errored_trials"]
+    why = Counter(e["reason"] for e in entries)
+    n = len(entries)
+    console.print(
+        f"[magenta]{n} trial{'s' if n != 1 else ''} errored[/magenta] "
+        f"({', '.join(f'{k} {v}' for k, v in why.most_common())}; trials "
+        f"{', '.join(str(e['trial']) for e in entries[:10])}{', ...' if n > 10 else ''}): "
+        f"no landing outcome, not counted as failures; tracebacks in {out / 'errors'}/; "
+        "run the same command to retry them",
+        highlight=False,
+        soft_wrap=True,
+    )
 
 
 def _print_report(out, summary: dict[str, Any], executor: str) -> None:
