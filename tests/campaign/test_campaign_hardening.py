@@ -420,3 +420,14 @@ def test_a_folder_that_cannot_be_set_up_is_one_line_and_exit_2(tmp_path, monkeyp
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert f"--out {tmp_path / 'odd'}" in err and "campaign.lock" in err
+
+
+def test_a_trial_aborted_by_the_simulation_is_errored(cfg):
+    """The loop's own guard (here sim.max_wall_s, far too short) ends the run as aborted: the
+    campaign records an errored trial with that reason, not a failed landing."""
+    from qr01.config import override
+
+    short = override(cfg, sim={"max_wall_s": 0.05})
+    got = runner.run_trial(short, _params(short), 0)
+    assert isinstance(got, runner.TrialError) and got.reason == "exception"
+    assert "TrialAbortedError" in got.error and "sim.max_wall_s" in got.error

@@ -188,6 +188,11 @@ class TrialInterruptedError(RuntimeError):
     """The simulation saw a KeyboardInterrupt: its partial result must not be stored."""
 
 
+class TrialAbortedError(RuntimeError):
+    """The simulation ended the run itself (unstable physics, ``sim.max_wall_s``): a defect
+    to look at, recorded as errored like an exception, not as a failed landing."""
+
+
 class TrialTimeoutError(BaseException):
     """A trial ran past ``campaign.trial_timeout_s``. Not an Exception, so that no
     ``except Exception`` in the simulation swallows it, and not a KeyboardInterrupt, which
@@ -272,6 +277,8 @@ def _fly(cfg: VehicleConfig, params: CampaignParams, index: int) -> dict[str, An
     result = run_mission(cfg, sc, params.gear, localization=params.localization)
     if result.interrupted:
         raise TrialInterruptedError(f"trial {index} interrupted")
+    if result.aborted is not None:  # the loop's own guards: unstable physics, wall clock
+        raise TrialAbortedError(result.aborted)
     row |= outcome_columns(result.landings[0])
     row["est_error_max_m"] = max_horizontal_error_m(result.series)
     row["sim_time_s"] = result.sim_time_s
