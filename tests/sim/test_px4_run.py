@@ -313,3 +313,21 @@ def test_cli_airframe(tmp_path):
     assert (tmp_path / "af" / "qr01_qav250.env").is_file()
     assert info["params"]["CA_ROTOR_COUNT"] == 4
     assert _cli("airframe").returncode == 2
+
+
+def test_a_signing_key_is_provisioned_where_px4_reads_it(cfg, build, tmp_path):
+    """PX4 (mavlink_sign_control.cpp) reads <root>/mavlink/mavlink-signing-key.bin at boot:
+    32 key bytes, then its uint64 timestamp (10 us units since 2015), little-endian."""
+    import struct
+    import time
+
+    key = bytes(range(7, 39))
+    launch = prepare_px4(cfg, build, tmp_path / "run", base_env={}, signing_key=key)
+    f = launch.workdir / "mavlink" / "mavlink-signing-key.bin"
+    raw = f.read_bytes()
+    assert len(raw) == 40 and raw[:32] == key
+    (ts,) = struct.unpack("<Q", raw[32:])
+    assert abs(ts / 1e5 + 1_420_070_400 - time.time()) < 60
+    assert f.stat().st_mode & 0o777 == 0o600
+    unsigned = prepare_px4(cfg, build, tmp_path / "plain", base_env={})
+    assert not (unsigned.workdir / "mavlink").exists()

@@ -40,7 +40,7 @@ ONLY_FOR = {
     "--allow-network": ("allow_network", "px4"),
     "--airframe": ("airframe", "px4"),
     "--boot-timeout-s": ("boot_timeout_s", "px4"),
-    "--signing-key": ("signing_key", "serve"),
+    "--signing-key": ("signing_key", ("serve", "px4")),
     "--localization": ("localization", ("px4", "airframe")),
     "--id": ("id", "airframe"),
     "--model": ("model", "airframe"),
@@ -122,8 +122,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--signing-key",
         type=Path,
         default=None,
-        help="serve: MAVLink 2 signing key (64 hex characters, mode 0600), as PX4 with a "
-        "provisioned key: unsigned messages are refused",
+        help="serve, px4: MAVLink 2 signing key (64 hex characters, mode 0600): serve acts as "
+        "PX4 with that key; px4 provisions PX4 with it (a PX4 with signing) and flies signed",
     )
     parser.add_argument("--id", type=int, default=None, help="airframe: SYS_AUTOSTART (10250)")
     parser.add_argument("--model", default=None, help="airframe: PX4_SIM_MODEL name (qr01_qav250)")
@@ -191,6 +191,7 @@ def px4(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     by the physics), 1 otherwise, 2 on bad input (no PX4 binary, a network that is not
     loopback only, a bad scenario), 130 if interrupted (the run folder is still written)."""
     from qr01.cli.common import check_finite
+    from qr01.hw.signing import SigningKeyError, read_key
     from qr01.sim.px4_run import (
         Px4RunError,
         check_loopback_only,
@@ -201,6 +202,7 @@ def px4(args: argparse.Namespace, cfg: VehicleConfig) -> int:
 
     try:
         scenario = scenario_from_args(args)
+        key = None if args.signing_key is None else read_key(args.signing_key)
         check_finite("--speed", args.speed, 0.05, 100.0)
         if args.max_time_s is not None:
             check_finite("--max-time-s", args.max_time_s, 1.0, 1e6)
@@ -210,7 +212,7 @@ def px4(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             raise Px4RunError("--bridge-only starts no PX4: drop --px4-bin")
         px4_bin = None if args.bridge_only else resolve_px4_bin(args.px4_bin)
         warning = check_loopback_only(args.allow_network)
-    except (ScenarioError, Px4RunError, ValueError) as err:
+    except (ScenarioError, Px4RunError, SigningKeyError, ValueError) as err:
         return error(str(err))
     if warning:
         console.print(f"[yellow]{warning}[/yellow]", highlight=False)
@@ -230,6 +232,7 @@ def px4(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             plots=not args.no_plots,
             log=lambda line: console.print(line, highlight=False),
             localization=args.localization or "gps",
+            signing_key=key,
         )
     except Px4RunError as err:
         return error(str(err))

@@ -246,6 +246,20 @@ def px4_env(
     return env
 
 
+def provision_px4_signing(workdir: Path, key: bytes) -> Path:
+    """Write ``key`` where PX4 SITL reads it at boot: ``<workdir>/mavlink/mavlink-signing-key
+    .bin``, PX4's layout (32 key bytes, then the timestamp, little-endian), mode 0600."""
+    from qr01.hw.signing import px4_key_file
+
+    folder = workdir / "mavlink"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    path = folder / "mavlink-signing-key.bin"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(px4_key_file(key))
+    return path
+
+
 def prepare_px4(
     cfg: VehicleConfig,
     px4_bin: Path,
@@ -255,6 +269,7 @@ def prepare_px4(
     instance: int = 0,
     base_env: Mapping[str, str] | None = None,
     localization: str = "gps",
+    signing_key: bytes | None = None,
 ) -> Px4Launch:
     """Write the airframe into ``out`` and build PX4's command line and environment.
 
@@ -275,6 +290,9 @@ def prepare_px4(
         Environment to start from (default ``os.environ``).
     localization : {"gps", "vision-model"}
         The airframe's EKF2 aiding (:func:`~qr01.sim.px4_airframe.airframe_params`).
+    signing_key : bytes, optional
+        Written as PX4's key file, ``mavlink/mavlink-signing-key.bin`` in the working folder
+        (mode 0600): PX4 then signs on every MAVLink instance and refuses unsigned messages.
 
     Raises
     ------
@@ -290,6 +308,8 @@ def prepare_px4(
     out = out.resolve()  # PX4 starts in its working folder: every path must be absolute
     workdir = out / "px4"
     workdir.mkdir(exist_ok=True)
+    if signing_key is not None:
+        provision_px4_signing(workdir, signing_key)
     params = airframe_params(cfg, localization=localization)
     write_airframe(cfg, out / "airframe", localization=localization)
     run_params = dict(RUN_PARAMS)
@@ -400,6 +420,8 @@ class MissionThread(threading.Thread):
         True once PX4 is ready for takeoff; the mission starts then.
     ready_timeout_s, connect_timeout_s, max_time_s : float
         Wall-time limits (s).
+    signing_key : bytes, optional
+        MAVLink 2 signing key PX4 was provisioned with (:func:`prepare_px4`).
     """
 
     def __init__(
@@ -415,8 +437,10 @@ class MissionThread(threading.Thread):
         ready_timeout_s: float = 120.0,
         connect_timeout_s: float = 60.0,
         max_time_s: float = 1800.0,
+        signing_key: bytes | None = None,
     ):
         super().__init__(name="qr01-fly", daemon=True)
+        self.signing_key = signing_key
         self.cfg, self.planes, self.seed = cfg, tuple(planes), seed
         self.url, self.devices_port, self.out = url, devices_port, out
         self.ready = ready
@@ -448,7 +472,7 @@ class MissionThread(threading.Thread):
         self.waited_ready = self.ready()
         # lockstep: PX4 and the simulation stall together on a loaded machine
         timeout = max(3.0, self.cfg.mission.link_loss_timeout_s)
-        link = MavlinkVehicle(self.url, telemetry_timeout_s=timeout)
+        link = MavlinkVehicle(self.url, telemetry_timeout_s=timeout, signing_key=self.signing_key)
         devices = SimDevices(port=self.devices_port, n_zones=self.cfg.tof.zones_per_side**2)
         try:
             deadline = time.monotonic() + self.connect_timeout_s
@@ -538,6 +562,7 @@ def run_px4(
     sim_port: int = 4560,
     devices_port: int = DEVICES_PORT,
     localization: str = "gps",
+    signing_key: bytes | None = None,
 ) -> Px4RunResult:
     """Fly ``scenario`` with PX4 SITL on the simulation and write the run folder ``out``.
 
@@ -573,6 +598,10 @@ def run_px4(
     localization : {"gps", "vision-model"}
         What EKF2 fuses besides IMU and barometer (the bridge's ``localization``); the
         airframe is generated to match.
+    signing_key : bytes, optional
+        Provision PX4 with this MAVLink 2 signing key (its key file in the working folder,
+        before boot) and fly the mission signed; needs a PX4 with signing (PX4 main after
+        March 2026).
 
     Raises
     ------
@@ -587,7 +616,14 @@ def run_px4(
     out.mkdir(parents=True, exist_ok=True)
     budget = max_time_s or 90.0 + 120.0 * len(scenario.planes)
     launch = (
-        prepare_px4(cfg, px4_bin, out, airframe=airframe, localization=localization)
+        prepare_px4(
+            cfg,
+            px4_bin,
+            out,
+            airframe=airframe,
+            localization=localization,
+            signing_key=signing_key,
+        )
         if px4_bin is not None
         else None
     )
@@ -631,6 +667,7 @@ def run_px4(
                     out / "fly",
                     lambda: console_has(launch.console_log, READY_TEXT),
                     max_time_s=budget,
+                    signing_key=signing_key,
                 )
                 mission.start()
             ended = _lockstep(bridge, proc, mission, stop, budget, log)
