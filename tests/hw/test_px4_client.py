@@ -419,3 +419,24 @@ def test_a_udpout_link_listens_on_loopback_only():
         assert link.conn.port.getsockname()[0] == "127.0.0.1"
     finally:
         link.close()
+
+
+def test_a_failsafe_land_after_px4_says_landed_does_not_abort_the_landing(cfg, scripted):
+    """Real PX4 on AprilTag vision: the pads on the plane, PX4's land detector says landed,
+    and 0.6 s later EKF2's fake position on the ground makes the local position invalid and
+    PX4 switches to AUTO.LAND. The attempt is a landing (PX4 then disarms), not an abort."""
+    world = scripted.World(10.0, 0.0)
+    vehicle = scripted.FakeVehicle(cfg, world)
+    node = scripted.LandingNode(cfg, [scripted.Target(*scripted.CENTRE)], vehicle, vehicle)
+    switched = {}
+
+    def failsafe_once_landed(t):
+        if node.mission.phase.value == "touchdown" and vehicle.landed and not switched:
+            switched["t"] = t
+            vehicle.offboard = False  # PX4's failsafe: AUTO.LAND
+        if switched and t > switched["t"] + 2.0:
+            vehicle.armed = False  # COM_DISARM_LAND
+
+    _fly(cfg, node, vehicle, world, scripted, 90.0, on_step=failsafe_once_landed)
+    a = node.mission.s.attempts[0]
+    assert switched and a.outcome == "landed", a.reason

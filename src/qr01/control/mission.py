@@ -277,6 +277,11 @@ class Mission:
         change QR01 did not ask for (a failsafe, a pilot, a ground station)."""
         if self.s.phase not in FLYING_PHASES:
             return None
+        if self.s.phase is Phase.TOUCHDOWN and self.link.landed:
+            # on the plane and the autopilot says landed: a mode it takes now only lands and
+            # disarms (PX4 on vision: EKF2 goes to its fake position on landing, the local
+            # position turns invalid and a failsafe LAND follows within a second)
+            return None
         if not self.link.armed:
             if self.s.phase in (Phase.TOUCHDOWN, Phase.CLIMB_BACK) and self.link.landed:
                 return None  # on the ground: the phase handles it (PX4 disarms after landing)
