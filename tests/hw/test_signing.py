@@ -23,6 +23,7 @@ from pymavlink import mavutil
 
 from qr01.hw.mavlink_link import MavlinkVehicle
 from qr01.hw.signing import (
+    COMPANION_UNSIGNED_OK,
     KEY_BYTES,
     PX4_UNSIGNED_OK,
     SigningKeyError,
@@ -92,10 +93,16 @@ def test_cli_bad_key_is_one_line_and_exit_2(tmp_path):
         assert len(res.stderr.strip().splitlines()) == 1
 
 
-def test_px4s_unsigned_exceptions_pass():
-    assert {M.MAVLINK_MSG_ID_RADIO_STATUS, M.MAVLINK_MSG_ID_ADSB_VEHICLE} <= PX4_UNSIGNED_OK
-    assert M.MAVLINK_MSG_ID_COLLISION in PX4_UNSIGNED_OK
-    assert M.MAVLINK_MSG_ID_COMMAND_LONG not in PX4_UNSIGNED_OK
+def test_px4s_unsigned_exceptions_and_the_companions():
+    """PX4 SITL with signing took HEARTBEAT and RADIO_STATUS unsigned and refused the rest
+    (docs/reliability.md); qr01 fly does not take an unsigned heartbeat."""
+    assert PX4_UNSIGNED_OK == {
+        M.MAVLINK_MSG_ID_HEARTBEAT,
+        M.MAVLINK_MSG_ID_RADIO_STATUS,
+        M.MAVLINK_MSG_ID_ADSB_VEHICLE,
+        M.MAVLINK_MSG_ID_COLLISION,
+    }
+    assert COMPANION_UNSIGNED_OK == PX4_UNSIGNED_OK - {M.MAVLINK_MSG_ID_HEARTBEAT}
 
 
 # ---------------------------------------------------------------------- qr01 fly's end

@@ -54,7 +54,9 @@ def test_an_unsigned_client_cannot_command_a_signed_autopilot(cfg):
     with served(cfg, signing_key=KEY) as (server, c):
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0) is None
         assert not server.autopilot.armed
-        assert server.link_report()["refused"]["HEARTBEAT"] >= 1
+        refused = server.link_report()["refused"]
+        # as PX4: the command is refused, heartbeats pass unsigned (its exceptions' list)
+        assert refused["COMMAND_LONG"] >= 1 and "HEARTBEAT" not in refused
 
 
 def test_setup_signing_provisions_a_first_key_as_px4_does(cfg):
@@ -64,5 +66,9 @@ def test_setup_signing_provisions_a_first_key_as_px4_does(cfg):
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0) is None  # unsigned
         c.conn.setup_signing(KEY, sign_outgoing=True)
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+        # as PX4: no key change while armed
+        c.send("setup_signing_send", 1, 1, [0] * 32, 0)
+        assert c.wait(lambda: any("rejected while armed" in x for x in c.texts), timeout=3.0)
+        assert server.signed is not None
 
 

@@ -33,7 +33,7 @@ from qr01.hw.frames import (
     quat_ned_frd_to_enu_flu,
     yaw_enu_to_ned,
 )
-from qr01.hw.signing import SignedLink, log
+from qr01.hw.signing import COMPANION_UNSIGNED_OK, SignedLink, log
 from qr01.ports import Odometry
 
 PX4_MAIN_MODE_OFFBOARD = 6
@@ -171,7 +171,11 @@ class MavlinkVehicle:
             url, source_system=COMPANION_SYSID, source_component=COMPANION_COMPID
         )
         exclusive_loopback(self.conn)
-        self.signed = None if signing_key is None else SignedLink(self.conn, signing_key)
+        self.signed = (
+            None
+            if signing_key is None
+            else SignedLink(self.conn, signing_key, accept_unsigned=COMPANION_UNSIGNED_OK)
+        )
         self.foreign: Counter[str] = Counter()  # messages from other systems, by kind
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
         self.telemetry_timeout_s = telemetry_timeout_s

@@ -24,9 +24,14 @@ from pathlib import Path
 from typing import Any
 
 KEY_BYTES = 32
-#: Messages PX4 accepts unsigned even with a key (``mavlink_sign_control.cpp``): radio and
-#: traffic reports that come from devices that cannot sign.
-PX4_UNSIGNED_OK = frozenset({109, 246, 247})  # RADIO_STATUS, ADSB_VEHICLE, COLLISION
+#: Messages PX4 accepts unsigned even with a key (``mavlink_sign_control.cpp``, PX4 main
+#: 2026-04 on; checked with the SITL build here): heartbeats, and radio and traffic reports
+#: from devices that cannot sign.
+PX4_UNSIGNED_OK = frozenset({0, 109, 246, 247})  # HEARTBEAT, RADIO_STATUS, ADSB, COLLISION
+#: What ``qr01 fly`` accepts unsigned: PX4's list without HEARTBEAT. PX4 signs its own
+#: heartbeats, and an unsigned one claiming to be the autopilot could fake its armed state or
+#: mode (a spoofed mode change ends the mission).
+COMPANION_UNSIGNED_OK = PX4_UNSIGNED_OK - {0}
 _EPOCH_2015 = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01 UTC
 _MAX_KEY_FILE_BYTES = 4096
 
@@ -132,7 +137,8 @@ class SignedLink:
     key : bytes
         The shared 32-byte key.
     accept_unsigned : frozenset of int
-        Message ids let through unsigned (PX4's list by default).
+        Message ids let through unsigned (PX4's list by default; the companion's is
+        :data:`COMPANION_UNSIGNED_OK`).
     link_id : int
         The signature's link id (0-255), distinguishing the streams of one system.
     """

@@ -331,7 +331,10 @@ class Px4SimServer:
     def _setup_signing(self, key: bytes) -> None:
         """PX4's SETUP_SIGNING rule: unsigned it provisions a first key; once a key is set it
         arrives only signed (anything else was refused before here) and replaces the key, or
-        with an all-zero key turns signing off."""
+        with an all-zero key turns signing off; never while armed."""
+        if self.autopilot.armed:
+            self._statustext("MAVLink signing: rejected while armed", self.m.MAV_SEVERITY_WARNING)
+            return
         if not any(key):
             if self.signed is not None:
                 self.conn.disable_signing()
