@@ -63,3 +63,38 @@ def test_real_px4_lands_on_the_thesis_planes(request, tmp_path):
     assert summary["px4"]["exit"] == 0  # PX4 stopped cleanly on SIGTERM
     failures = [o["failure"] for o in summary["landings"] if not o["landed"]]
     assert summary["success"] and not failures, failures
+
+
+def _fly_px4(request, px4_bin: str, tmp_path: Path, *extra: str) -> dict:
+    prefix = _netns_prefix(request)
+    cmd = [*prefix, sys.executable, "-m", "qr01.cli", "sim", "px4", "--px4-bin", px4_bin]
+    cmd += ["--out", str(tmp_path / "run"), "--json", "--no-plots", *extra]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, env=env)
+    assert r.returncode in (0, 1), r.stderr[-3000:]
+    return json.loads(r.stdout)
+
+
+def test_real_px4_lands_on_apriltag_vision(request, tmp_path):
+    """EKF2 on the bridge's vision ODOMETRY instead of GPS (docs/px4.md, section 10)."""
+    px4_bin = os.environ.get(PX4_BIN_ENV)
+    if not px4_bin:
+        pytest.skip(f"set {PX4_BIN_ENV} to PX4 SITL's build/px4_sitl_default/bin/px4")
+    s = _fly_px4(request, px4_bin, tmp_path, "--planes", "15:200", "--localization", "vision-model")
+    assert s["bridge"]["vision_msgs"] > 100 and s["bridge"]["gps_msgs"] > 0
+    assert s["success"], [o["failure"] for o in s["landings"]]
+
+
+def test_a_signed_landing(request, tmp_path):
+    """MAVLink 2 signing with a PX4 that has it (PX4 main from April 2026): the key file
+    provisioned before boot, every message of PX4's verified by qr01 fly, none refused."""
+    px4_bin = os.environ.get("QR01_PX4_SIGNING_BIN")
+    if not px4_bin:
+        pytest.skip("set QR01_PX4_SIGNING_BIN to a PX4 SITL build with MAVLink signing")
+    from qr01.hw.signing import write_key
+
+    key = write_key(tmp_path / "mavlink.key", os.urandom(32))
+    s = _fly_px4(request, px4_bin, tmp_path, "--planes", "15:200", "--signing-key", str(key))
+    assert s["success"], [o["failure"] for o in s["landings"]]
+    link = json.loads((tmp_path / "run" / "fly" / "summary.json").read_text())["link"]
+    assert link["signed"] and link["signed_ok"] > 1000 and link["refused"] == {}

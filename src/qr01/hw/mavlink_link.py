@@ -177,6 +177,7 @@ class MavlinkVehicle:
             else SignedLink(self.conn, signing_key, accept_unsigned=COMPANION_UNSIGNED_OK)
         )
         self.foreign: Counter[str] = Counter()  # messages from other systems, by kind
+        self.undecoded = 0  # message ids the dialect does not know (never used, never signed)
         self.stream_hz, self.heartbeat_timeout_s = stream_hz, heartbeat_timeout_s
         self.telemetry_timeout_s = telemetry_timeout_s
         self.error: str | None = None  # a thread that died, and why
@@ -238,6 +239,9 @@ class MavlinkVehicle:
     def _take(self, msg: Any, m: Any) -> None:
         """One message from the link: only the chosen autopilot's count."""
         kind = msg.get_type()
+        if kind.startswith("UNKNOWN_"):  # an id pymavlink's dialect lacks (PX4: ESC_INFO ...)
+            self.undecoded += 1
+            return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT" and self._target is None and self._is_autopilot(msg, m):
             self._target = src  # the first autopilot heard is the one we fly
@@ -384,6 +388,7 @@ class MavlinkVehicle:
         if self.signed is not None:
             out |= self.signed.counts
         out["ignored_other_systems"] = dict(self.foreign)
+        out["undecoded"] = self.undecoded
         return out
 
     @property
