@@ -8,10 +8,12 @@ detector needs is pinned in tests/control/test_autopilot.py.
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
 
+import numpy as np
 import pytest
 from conftest import free_udp_port
 
@@ -440,3 +442,48 @@ def test_a_failsafe_land_after_px4_says_landed_does_not_abort_the_landing(cfg, s
     _fly(cfg, node, vehicle, world, scripted, 90.0, on_step=failsafe_once_landed)
     a = node.mission.s.attempts[0]
     assert switched and a.outcome == "landed", a.reason
+
+
+def test_the_plane_it_landed_on_is_known_until_it_takes_off(cfg, scripted):
+    """Vision-only PX4 has no position on a plain plane and refused to arm for the next one
+    (416 times on the thesis world); the mission says where that plane is, for a fix."""
+    world = scripted.World(10.0, 0.0)
+    vehicle = scripted.FakeVehicle(cfg, world)
+    targets = [scripted.Target(*scripted.CENTRE), scripted.Target(*scripted.CENTRE)]
+    node = scripted.LandingNode(cfg, targets, vehicle, vehicle)
+    seen = []
+
+    def watch(t):
+        seen.append((node.mission.phase.value, node.mission.standing_on_local_xy()))
+
+    _fly(cfg, node, vehicle, world, scripted, 120.0, on_step=watch)
+    assert node.mission.s.attempts[0].outcome == "landed"
+    on_plane = {p for p, xy in seen if xy is not None}
+    assert on_plane and on_plane <= {"rest", "stream", "arm", "takeoff"}
+    off = node.mission.s.frame_offset_m
+    xy = next(xy for p, xy in seen if xy is not None)
+    assert xy == pytest.approx((targets[0].x_m + off[0], targets[0].y_m + off[1]))
+    assert all(xy is None for p, xy in seen if p in ("transit", "descend", "touchdown"))
+
+
+def test_a_plane_fix_is_the_planes_centre_with_the_estimates_height_and_attitude(cfg):
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from qr01.hw.vision_link import plane_fix_message
+    from qr01.ports import Odometry
+
+    odom = Odometry(
+        3.0,
+        np.array([2.9, 0.1, 0.55]),
+        np.array([math.cos(0.2), 0.0, 0.0, math.sin(0.2)]),
+        np.zeros(3),
+        np.zeros(3),
+        np.zeros(3),
+    )
+    msg = plane_fix_message(3_000_000, (3.0, 0.0), odom, cfg)
+    mav = mavlink.MAVLink(None)
+    got = mav.parse_char(bytearray(msg.pack(mav)))
+    assert [got.x, got.y, got.z] == pytest.approx([0.0, 3.0, -0.55], abs=1e-6)  # NED
+    sd = 2.0 * cfg.mission.arrive_xy_m
+    assert got.pose_covariance[0] == pytest.approx(sd**2, rel=1e-5)
+    assert got.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_VISION

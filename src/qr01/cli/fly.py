@@ -56,6 +56,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--tag-map", type=Path, default=None, help="map.yaml of qr01 tagmap")
     parser.add_argument(
+        "--plane-fixes",
+        action="store_true",
+        help="while standing on a plane it landed on, send its known position to PX4 as a "
+        "vision fix (PX4 on AprilTags only has no position there; on with --camera)",
+    )
+    parser.add_argument(
         "--camera-info",
         type=Path,
         default=None,
@@ -147,6 +153,7 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
             seed=args.seed,
             max_time_s=args.max_time_s,
             observers=[recorder],
+            plane_fixes=args.plane_fixes or camera is not None,
         )
     except LinkError as err:
         console.print(f"[red]error:[/red] {err}")

@@ -198,6 +198,23 @@ class Mission:
         self.s.hold_xy = None
         self._go(Phase.CLIMB_BACK if outcome != "landed" else Phase.REST, t)
 
+    def standing_on_local_xy(self) -> tuple[float, float] | None:
+        """The centre of the target plane the vehicle landed on and still stands on, in the
+        vehicle's local frame (m), or None: in REST after a landing, and in the next target's
+        ARM and TAKEOFF (until the autopilot says airborne). A companion that flies on vision
+        can give it to the autopilot as a position fix there, where the camera sees no tags."""
+        s = self.s
+        if s.phase is Phase.REST:
+            i = s.target_index
+        elif s.phase in (Phase.STREAM, Phase.ARM, Phase.TAKEOFF):
+            i = s.target_index - 1
+        else:
+            return None
+        if not 0 <= i < len(self.targets) or s.attempts[i].outcome != "landed":
+            return None
+        off = s.frame_offset_m or (0.0, 0.0, 0.0)
+        return self.targets[i].x_m + off[0], self.targets[i].y_m + off[1]
+
     def _next_target(self, t: float) -> None:
         self.s.target_index += 1
         self.s.hold_xy = None

@@ -25,6 +25,9 @@ from qr01.log.summary import LandingJudge, RunResult
 from qr01.ports import RunInfo, ServoSink, ToFSource, notify
 
 Clock = Callable[[], float]
+# plane fixes while standing on a landed plane (Hz): EKF2 starts EV fusion only on samples
+# less than 200 ms apart (EV_MAX_INTERVAL); at 5 Hz it never did
+PLANE_FIX_HZ = 12.5
 
 
 def fly(
@@ -40,6 +43,7 @@ def fly(
     observers: Sequence[object] = (),
     clock: Clock = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    plane_fixes: bool = False,
 ) -> RunResult:
     """Run the mission until done, the link is lost, or ``max_time_s`` of wall time.
 
@@ -65,6 +69,11 @@ def fly(
     observers : sequence of RunObserver
     clock, sleep : callable
         Monotonic clock (s) and sleep, replaceable in tests.
+    plane_fixes : bool
+        While standing on a target plane it landed on, send the autopilot the plane's known
+        position as a vision fix at :data:`PLANE_FIX_HZ`
+        (:func:`qr01.hw.vision_link.plane_fix_message`): for an autopilot that flies on
+        AprilTags only, which otherwise has no position there and will not take off again.
 
     Returns
     -------
@@ -78,6 +87,7 @@ def fly(
     t0 = clock()
     notify(observers, "on_start", RunInfo(0.0, "hardware", seed, planes, [], None))
     aborted, interrupted = None, False
+    next_fix_s = 0.0
     try:
         while not node.done:
             t = clock() - t0
@@ -90,6 +100,8 @@ def fly(
             odom = link.odometry()
             if odom is not None:
                 _tick(t, odom, node, link, tof, judge, series, planes, observers, report)
+                if plane_fixes and t >= next_fix_s and _send_plane_fix(cfg, node, link, odom, t):
+                    next_fix_s = t + 1.0 / PLANE_FIX_HZ
             nxt = node.next_tick_s if node.next_tick_s is not None else t + node.period_s
             sleep(max(0.0, nxt - (clock() - t0)))
     except KeyboardInterrupt:
@@ -118,6 +130,17 @@ def fly(
     )
     notify(observers, "on_finish", result)
     return result
+
+
+def _send_plane_fix(cfg: VehicleConfig, node: LandingNode, link: Any, odom: Any, t: float) -> bool:
+    """One plane fix if the vehicle stands on a plane it landed on (see :func:`fly`)."""
+    xy = node.mission.standing_on_local_xy()
+    if xy is None or not link.landed:
+        return False
+    from qr01.hw.vision_link import plane_fix_message
+
+    link.send_message(plane_fix_message(int(t * 1e6), xy, odom, cfg))
+    return True
 
 
 def _safe_legs(cfg: VehicleConfig, servo: ServoSink, t: float) -> dict[str, Any]:

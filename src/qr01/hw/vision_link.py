@@ -36,6 +36,7 @@ __all__ = [
     "covariance_enu_to_mavlink",
     "ekf2_vision_parameters",
     "odometry_message",
+    "plane_fix_message",
     "pose_result_messages",
     "vision_position_estimate",
 ]
@@ -247,6 +248,31 @@ def ekf2_vision_parameters(
         "EKF2_MAG_TYPE": 5,
         "EKF2_NOAID_TOUT": 10_000_000,  # us
     }
+
+
+def plane_fix_message(
+    time_usec: int, plane_local_xy: tuple[float, float], odom: Any, cfg: Any
+) -> Any:
+    """ODOMETRY that re-localizes a vehicle standing on a target plane of known position, where
+    a downward camera sees no tags (the planes are plain): horizontal position the plane's
+    centre with the mission's arrival tolerance as its sd (``mission.arrive_xy_m``, doubled for
+    the slide), height and attitude the estimator's own (so they add nothing). Without it PX4 on
+    vision only has no position on the plane and refuses to arm for the next one.
+
+    Parameters
+    ----------
+    time_usec : int
+    plane_local_xy : tuple of 2 floats
+        :meth:`qr01.control.mission.Mission.standing_on_local_xy` (m, local ENU).
+    odom : Odometry
+        The autopilot's estimate now.
+    cfg : VehicleConfig
+    """
+    sd_xy = 2.0 * cfg.mission.arrive_xy_m
+    e = cfg.estimator
+    cov = np.diag([sd_xy**2, sd_xy**2, e.ev_pos_noise_m**2] + [e.ev_ang_noise_rad**2] * 3)
+    p = (plane_local_xy[0], plane_local_xy[1], float(odom.position_m[2]))
+    return odometry_message(time_usec, p, odom.quat_wxyz, cov, quality_pct=50)
 
 
 class CameraVision:

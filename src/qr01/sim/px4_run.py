@@ -422,6 +422,9 @@ class MissionThread(threading.Thread):
         Wall-time limits (s).
     signing_key : bytes, optional
         MAVLink 2 signing key PX4 was provisioned with (:func:`prepare_px4`).
+    plane_fixes : bool
+        Send the landed-on plane's position as a vision fix (:func:`qr01.hw.fly.fly`); on
+        when PX4 flies on vision.
     """
 
     def __init__(
@@ -438,9 +441,10 @@ class MissionThread(threading.Thread):
         connect_timeout_s: float = 60.0,
         max_time_s: float = 1800.0,
         signing_key: bytes | None = None,
+        plane_fixes: bool = False,
     ):
         super().__init__(name="qr01-fly", daemon=True)
-        self.signing_key = signing_key
+        self.signing_key, self.plane_fixes = signing_key, plane_fixes
         self.cfg, self.planes, self.seed = cfg, tuple(planes), seed
         self.url, self.devices_port, self.out = url, devices_port, out
         self.ready = ready
@@ -496,6 +500,7 @@ class MissionThread(threading.Thread):
                 max_time_s=self.max_time_s,
                 observers=[recorder, self.progress],
                 clock=self._clock,
+                plane_fixes=self.plane_fixes,
             )
         except Exception as err:  # reported in the summary, never a traceback
             self.error = f"{type(err).__name__}: {err}"
@@ -668,6 +673,7 @@ def run_px4(
                     lambda: console_has(launch.console_log, READY_TEXT),
                     max_time_s=budget,
                     signing_key=signing_key,
+                    plane_fixes=localization == "vision-model",
                 )
                 mission.start()
             ended = _lockstep(bridge, proc, mission, stop, budget, log)
