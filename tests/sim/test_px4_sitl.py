@@ -76,11 +76,13 @@ def _fly_px4(request, px4_bin: str, tmp_path: Path, *extra: str) -> dict:
 
 
 def test_real_px4_lands_on_apriltag_vision(request, tmp_path):
-    """EKF2 on the bridge's vision ODOMETRY instead of GPS (docs/px4.md, section 10)."""
+    """EKF2 on the bridge's vision ODOMETRY instead of GPS, the thesis's three planes: the
+    take-offs from planes 1 and 2 need the plane fixes (docs/px4.md, section 10)."""
     px4_bin = os.environ.get(PX4_BIN_ENV)
     if not px4_bin:
         pytest.skip(f"set {PX4_BIN_ENV} to PX4 SITL's build/px4_sitl_default/bin/px4")
-    s = _fly_px4(request, px4_bin, tmp_path, "--planes", "15:200", "--localization", "vision-model")
+    s = _fly_px4(request, px4_bin, tmp_path, "--localization", "vision-model")
+    assert len(s["landings"]) == 3
     assert s["bridge"]["vision_msgs"] > 100 and s["bridge"]["gps_msgs"] > 0
     assert s["success"], [o["failure"] for o in s["landings"]]
 
