@@ -90,6 +90,12 @@ class Simulator:
             joints += ["coupler_left", "coupler_right"]
         self._joint_qpos = {n: d.joint(n).qpos for n in joints}
         self._servo_ctrl = d.actuator("servo").ctrl
+        w = mujoco.mjtWarning  # views of MuJoCo's counters, read at every control tick
+        self._instability = (
+            (d.warning[w.mjWARN_BADQPOS], "position"),
+            (d.warning[w.mjWARN_BADQVEL], "velocity"),
+            (d.warning[w.mjWARN_BADQACC], "acceleration"),
+        )
         self._leg_ctrl = (
             (d.actuator("leg_left").ctrl, d.actuator("leg_right").ctrl)
             if self.gear == "kinematic"
@@ -238,13 +244,7 @@ class Simulator:
     def instability(self) -> str | None:
         """What MuJoCo found unstable so far (it then resets the state and the clock), or
         None: a NaN, infinite or huge position, velocity or acceleration."""
-        w = mujoco.mjtWarning
-        for kind, what in (
-            (w.mjWARN_BADQPOS, "position"),
-            (w.mjWARN_BADQVEL, "velocity"),
-            (w.mjWARN_BADQACC, "acceleration"),
-        ):
-            stat = self.data.warning[kind]
+        for stat, what in self._instability:
             if stat.number:
                 return f"NaN, Inf or huge {what} at degree of freedom {stat.lastinfo}"
         return None
