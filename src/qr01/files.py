@@ -1,5 +1,6 @@
 """Reading the small text files users give on the command line (configs, ToF frames, maps),
-without hanging or crashing on the wrong kind of file. Imports nothing of QR01."""
+without hanging or crashing on the wrong kind of file, and writing key files that only their
+owner may read. Imports nothing of QR01."""
 
 from __future__ import annotations
 
@@ -46,3 +47,25 @@ def read_text(path: str | Path, what: str, max_bytes: int = MAX_TEXT_BYTES) -> s
         return data.decode("utf-8")
     except UnicodeDecodeError as err:
         raise FileReadError(f"{what} {p} is not UTF-8 text (byte {err.start})") from None
+
+
+def write_private(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically, readable by its owner only (mode 0600 from the
+    start: a key must never exist on disk with wider permissions, even for an instant).
+
+    Raises
+    ------
+    OSError
+        If the folder cannot be written.
+    """
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, p)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return p

@@ -28,6 +28,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from qr01.files import write_private
+
 TAG_BYTES = 32
 KEY_BYTES = 32
 
@@ -65,11 +67,7 @@ def new_session_key(port: int) -> bytes:
         if st.st_uid != os.getuid() or st.st_mode & 0o077:
             raise DeviceKeyError(f"{d} must belong to this user alone (mode 0700)")
         key = secrets.token_bytes(KEY_BYTES)
-        tmp = d / f".devices-{port}.{os.getpid()}.tmp"
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(key.hex().encode())
-        os.replace(tmp, key_path(port))
+        write_private(key_path(port), key.hex().encode())
     except OSError as err:
         raise DeviceKeyError(f"cannot write the device key in {d}: {err.strerror}") from None
     return key

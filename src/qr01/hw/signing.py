@@ -15,13 +15,14 @@ timestamp), and must be readable by their owner only, as ssh keys are.
 from __future__ import annotations
 
 import logging
-import os
 import stat
 import struct
 import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
+
+from qr01.files import write_private
 
 KEY_BYTES = 32
 #: Messages PX4 accepts unsigned even with a key (``mavlink_sign_control.cpp``, PX4 main
@@ -104,13 +105,7 @@ def write_key(path: str | Path, key: bytes) -> Path:
     """
     if len(key) != KEY_BYTES:
         raise ValueError(f"a MAVLink signing key has {KEY_BYTES} bytes, got {len(key)}")
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(key.hex() + "\n")
-    os.replace(tmp, p)
-    return p
+    return write_private(path, (key.hex() + "\n").encode())
 
 
 def signing_timestamp(unix_s: float | None = None) -> int:

@@ -249,15 +249,12 @@ def px4_env(
 def provision_px4_signing(workdir: Path, key: bytes) -> Path:
     """Write ``key`` where PX4 SITL reads it at boot: ``<workdir>/mavlink/mavlink-signing-key
     .bin``, PX4's layout (32 key bytes, then the timestamp, little-endian), mode 0600."""
+    from qr01.files import write_private
     from qr01.hw.signing import px4_key_file
 
     folder = workdir / "mavlink"
     folder.mkdir(mode=0o700, exist_ok=True)
-    path = folder / "mavlink-signing-key.bin"
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(px4_key_file(key))
-    return path
+    return write_private(folder / "mavlink-signing-key.bin", px4_key_file(key))
 
 
 def prepare_px4(
