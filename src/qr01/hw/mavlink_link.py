@@ -33,7 +33,7 @@ from qr01.hw.frames import (
     quat_ned_frd_to_enu_flu,
     yaw_enu_to_ned,
 )
-from qr01.hw.signing import COMPANION_UNSIGNED_OK, SignedLink, log
+from qr01.hw.signing import COMPANION_UNSIGNED_OK, SignedLink, log, signing_report
 from qr01.ports import Odometry
 
 PX4_MAIN_MODE_OFFBOARD = 6
@@ -384,12 +384,10 @@ class MavlinkVehicle:
     def link_report(self) -> dict[str, Any]:
         """What the link refused or ignored, for the run's summary: signing counts (if
         signed), and messages from systems other than the chosen autopilot."""
-        out: dict[str, Any] = {"signed": self.signed is not None}
-        if self.signed is not None:
-            out |= self.signed.counts
-        out["ignored_other_systems"] = dict(self.foreign)
-        out["undecoded"] = self.undecoded
-        return out
+        return signing_report(self.signed) | {
+            "ignored_other_systems": dict(self.foreign),
+            "undecoded": self.undecoded,
+        }
 
     @property
     def armed(self) -> bool:

@@ -177,6 +177,12 @@ class SignedLink:
         }
 
 
+def signing_report(signed: SignedLink | None) -> dict[str, Any]:
+    """The ``signed`` flag and, on a signed link, its counts: the summary's ``link`` section
+    starts with it on both ends of a link."""
+    return {"signed": False} if signed is None else {"signed": True, **signed.counts}
+
+
 def _message_name(msg_id: int) -> str:
     from pymavlink.dialects.v20 import common
 

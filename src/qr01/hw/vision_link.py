@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 import os
+import threading
+from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -310,9 +312,6 @@ class CameraVision:
         min_tags: int = 1,
         idle_s: float = 0.005,
     ):
-        import threading
-        from collections import Counter
-
         self.source, self.tag_map, self.camera, self.send = source, tag_map, camera, send
         self.min_tags, self.idle_s = min_tags, idle_s
         self.frames = self.poses = 0

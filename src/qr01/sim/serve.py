@@ -63,7 +63,7 @@ from qr01.hw.mavlink_link import (
     exclusive_loopback,
     px4_custom_mode,
 )
-from qr01.hw.signing import SignedLink
+from qr01.hw.signing import SignedLink, signing_report
 from qr01.log.summary import build_summary
 from qr01.ports import PositionSetpoint
 from qr01.sim import px4_params
@@ -338,10 +338,10 @@ class Px4SimServer:
         if not any(key):
             if self.signed is not None:
                 self.conn.disable_signing()
-                self.conn.mav.robust_parsing = True
                 self.signed = None
             return
         self.signed = SignedLink(self.conn, key)
+
     def _ftp_nak(self, msg: Any) -> None:
         """FTP is not served (not announced in AUTOPILOT_VERSION): NAK every request."""
         req = bytes(msg.payload)
@@ -813,10 +813,8 @@ class Px4SimServer:
 
     def link_report(self) -> dict[str, Any]:
         """What the MAVLink side refused: signing counts, undecodable messages."""
-        out: dict[str, Any] = {"signed": self.signed is not None}
-        if self.signed is not None:
-            out |= self.signed.counts
-        return out | {"messages_in": self.messages_in, "bad_messages": self.bad_messages}
+        report = signing_report(self.signed)
+        return report | {"messages_in": self.messages_in, "bad_messages": self.bad_messages}
 
     def close(self) -> None:
         self.conn.close()
