@@ -49,23 +49,32 @@ def read_text(path: str | Path, what: str, max_bytes: int = MAX_TEXT_BYTES) -> s
         raise FileReadError(f"{what} {p} is not UTF-8 text (byte {err.start})") from None
 
 
-def write_private(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically, readable by its owner only (mode 0600 from the
-    start: a key must never exist on disk with wider permissions, even for an instant).
+def write_atomic(
+    path: str | Path, data: bytes, *, tmp: str | Path | None = None, mode: int = 0o666
+) -> Path:
+    """Write ``data`` to ``path`` whole or not at all: into ``tmp`` (default
+    ``.NAME.PID.tmp`` beside it), then a rename; on any failure the temporary file is removed
+    and the error raised. ``mode`` is the new file's permission before the umask.
 
     Raises
     ------
     OSError
-        If the folder cannot be written.
+        If the folder cannot be written (a full disk, no permission).
     """
     p = Path(path)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    t = Path(tmp) if tmp is not None else p.with_name(f".{p.name}.{os.getpid()}.tmp")
     try:
+        fd = os.open(t, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-        os.replace(tmp, p)
+        os.replace(t, p)
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        t.unlink(missing_ok=True)
         raise
     return p
+
+
+def write_private(path: str | Path, data: bytes) -> Path:
+    """:func:`write_atomic` for a key: readable by its owner only (mode 0600 from the start,
+    so a key never exists on disk with wider permissions, even for an instant)."""
+    return write_atomic(path, data, mode=0o600)

@@ -46,6 +46,7 @@ except ModuleNotFoundError:  # Windows: no flock, and no lock
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams
 from qr01.campaign.version import CodeVersion, current_code
+from qr01.files import write_atomic
 
 PARAMS_FILE = "campaign.json"
 CODE_KEY = "code_versions"  # in campaign.json: every code version that ran it, in order
@@ -124,7 +125,7 @@ def _tmp_of(path: Path) -> Path:
 
 
 def _atomic_write_bytes(data: bytes, path: Path) -> Path:
-    """Write ``data`` to ``path`` whole or not at all (a temporary file, then a rename).
+    """Write ``data`` to ``path`` whole or not at all (:func:`qr01.files.write_atomic`).
 
     Raises
     ------
@@ -132,21 +133,13 @@ def _atomic_write_bytes(data: bytes, path: Path) -> Path:
         ``"no space left on device writing PATH"`` (or the OS's reason) on an OSError; the
         temporary file is removed.
     """
-    tmp = _tmp_of(path)
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException as err:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(err, OSError):
-            why = _WHY.get(err.errno or 0)
-            raise StoreWriteError(
-                f"{why} writing {path}" if why else f"cannot write {path}: {err}"
-            ) from err
-        raise
-    return path
+        return write_atomic(path, data, tmp=_tmp_of(path))
+    except OSError as err:
+        why = _WHY.get(err.errno or 0)
+        raise StoreWriteError(
+            f"{why} writing {path}" if why else f"cannot write {path}: {err}"
+        ) from err
 
 
 def _atomic_write_table(table: pa.Table, path: Path) -> Path:

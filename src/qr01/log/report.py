@@ -11,10 +11,11 @@ from __future__ import annotations
 import base64
 import html
 import math
-import os
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+from qr01.files import write_atomic
 
 REPORT_NAME = "report.html"
 
@@ -339,7 +340,5 @@ def write_summary_report(out: Path, summary: dict[str, Any]) -> Path:
     """Write ``report.html`` into ``out`` from a ``summary.json`` object (atomically)."""
     out = Path(out)
     path = out / REPORT_NAME
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(render_html(out, summary), encoding="utf-8")
-    os.replace(tmp, path)
-    return path
+    html_text = render_html(out, summary).encode("utf-8")
+    return write_atomic(path, html_text, tmp=path.with_name(path.name + ".part"))

@@ -4,18 +4,17 @@ an interrupted run never leaves a half-written file behind."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from qr01.files import write_atomic
 
-def _atomic(path: Path, write) -> Path:
-    tmp = path.with_name(path.name + ".part")
-    write(tmp)
-    os.replace(tmp, path)
-    return path
+
+def _part(path: Path) -> Path:
+    """The temporary name of a run-folder file (a rerun removes stray ``*.part`` files)."""
+    return path.with_name(path.name + ".part")
 
 
 def write_series(series: dict[str, np.ndarray], path: Path) -> Path:
@@ -24,7 +23,9 @@ def write_series(series: dict[str, np.ndarray], path: Path) -> Path:
     import pyarrow.parquet as pq
 
     table = pa.table({k: pa.array(np.asarray(v)) for k, v in series.items()})
-    return _atomic(path, lambda p: pq.write_table(table, p))
+    sink = pa.BufferOutputStream()  # a run's series is small: serialised whole, then written
+    pq.write_table(table, sink)
+    return write_atomic(path, sink.getvalue().to_pybytes(), tmp=_part(path))
 
 
 def read_series(path: Path) -> dict[str, np.ndarray]:
@@ -37,4 +38,4 @@ def read_series(path: Path) -> dict[str, np.ndarray]:
 
 def write_json(obj: Any, path: Path) -> Path:
     """Write an indented JSON file (atomically)."""
-    return _atomic(path, lambda p: p.write_text(json.dumps(obj, indent=2) + "\n"))
+    return write_atomic(path, (json.dumps(obj, indent=2) + "\n").encode(), tmp=_part(path))
