@@ -22,14 +22,17 @@ import uuid
 from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
+from qr01.campaign.scenarios import PX4, CampaignError, CampaignParams, campaign_scenario
 from qr01.campaign.stats import failure_reason
 from qr01.campaign.store import CampaignStore
 from qr01.config import VehicleConfig
 from qr01.sim.run import LandingOutcome, run_mission, sim_time_budget_s
 from qr01.world import Scenario
+
+if TYPE_CHECKING:
+    from qr01.campaign.px4 import Px4Setup
 
 IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
 TIMEOUT_PER_SIM_BUDGET = 4.0  # wall s per simulated s of the budget: a quarter of real time
@@ -104,6 +107,7 @@ def scenario_columns(params: CampaignParams, index: int, sc: Scenario) -> dict[s
         "tof_noise": sc.tof_noise,
         "gear": params.gear,
         "localization": params.localization,
+        "autopilot": params.autopilot,
     }
 
 
@@ -532,6 +536,7 @@ def run_campaign(
     workers: int | None = None,
     ray_address: str | None = None,
     ray_num_cpus: int | None = None,
+    px4: Px4Setup | None = None,
     on_row: Callable[[dict[str, Any] | TrialError], None] | None = None,
 ) -> SessionInfo:
     """Run every trial of ``store`` not finished yet, appending each row as it finishes.
@@ -547,6 +552,9 @@ def run_campaign(
         Run on Ray instead: ``auto``, ``local`` (start one here) or an address.
     ray_num_cpus : int, optional
         CPUs of a ``local`` Ray cluster (default: every core).
+    px4 : Px4Setup, optional
+        Fly on PX4 SITL (:mod:`qr01.campaign.px4`), one trial per instance at a time; the
+        campaign's ``autopilot`` must be ``px4``. Ignores ``workers`` and ``ray_address``.
     on_row : callable, optional
         Called with each row, or :class:`TrialError`, after it is written (progress).
 
@@ -564,7 +572,18 @@ def run_campaign(
     params, todo = store.params, store.todo()
     session = {"session": uuid.uuid4().hex[:12], "session_start_unix": time.time()}
     started_ray = False
-    if ray_address is not None:
+    if (px4 is not None) != (params.autopilot == PX4):
+        raise CampaignError(
+            f"a campaign of autopilot {params.autopilot} cannot run "
+            + ("on PX4" if px4 is not None else "without --px4")
+        )
+    if px4 is not None:
+        from qr01.campaign.px4 import px4_rows
+
+        n = len(px4.instances)
+        executor = f"px4:{','.join(str(i) for i in px4.instances)}"
+        rows = px4_rows(cfg, params, todo, px4, store.out)
+    elif ray_address is not None:
         started_ray = ray_connect(check_ray_address(ray_address), ray_num_cpus)
         import ray
 

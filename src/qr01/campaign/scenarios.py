@@ -23,6 +23,9 @@ if TYPE_CHECKING:  # qr01.sim.model imports MuJoCo
 
 MAX_SLOPE_DEG = 80.0  # what Plane accepts
 MAX_WIND_MPS = 30.0  # what Wind accepts
+IN_PROCESS, PX4 = "in-process", "px4"  # who flies a campaign's trials (CampaignParams.autopilot)
+#: what ``qr01 sim px4``'s bridge can give PX4's EKF2 (qr01.sim.px4_bridge.BRIDGE_LOCALIZATION)
+PX4_LOCALIZATION = ("gps", "vision-model")
 
 
 class CampaignError(ScenarioError):
@@ -137,6 +140,11 @@ class CampaignParams:
     localization : {"truth", "gps", "vision-model", "vision-render"}
         What the autopilot flies on (:mod:`qr01.sim.navigation`). A ``campaign.json`` written
         before the estimator existed has no such key: those campaigns flew on the truth.
+    autopilot : {"in-process", "px4"}
+        Who flies: QR01's PX4-like autopilot in the simulation's loop (``qr01 simulate``),
+        or a real PX4 SITL in lockstep with it (``qr01 sim px4``, ``--px4``). PX4 flies on
+        ``gps`` or ``vision-model`` only. A ``campaign.json`` written before ``--px4``
+        existed has no such key: those campaigns flew in process.
     """
 
     trials: int
@@ -147,6 +155,7 @@ class CampaignParams:
     gear: GearMode
     config_sha256: str
     localization: str = "truth"
+    autopilot: str = IN_PROCESS
 
     def __post_init__(self) -> None:
         if not 1 <= self.trials <= MAX_TRIALS:
@@ -164,6 +173,13 @@ class CampaignParams:
             raise CampaignError(
                 f"--localization must be one of {', '.join(LOCALIZATION_MODES)}, "
                 f"got {self.localization!r}"
+            )
+        if self.autopilot not in (IN_PROCESS, PX4):
+            raise CampaignError(f"autopilot must be {IN_PROCESS} or {PX4}, got {self.autopilot!r}")
+        if self.autopilot == PX4 and self.localization not in PX4_LOCALIZATION:
+            raise CampaignError(
+                f"--localization with --px4 must be one of {', '.join(PX4_LOCALIZATION)} "
+                f"(what the bridge gives PX4's EKF2), got {self.localization!r}"
             )
 
     def to_json(self) -> dict[str, Any]:
@@ -226,11 +242,12 @@ def trial_scenario(
 
 
 def reproduce_command(params: CampaignParams, index: int, config: Path | None = None) -> str:
-    """The ``qr01 simulate`` command line that re-runs trial ``index`` alone."""
+    """The command line that re-runs trial ``index`` alone: ``qr01 simulate``, or ``qr01 sim
+    px4`` for a campaign on PX4."""
     lo, hi = params.slope_deg
     argv = [
         "qr01",
-        "simulate",
+        *(["sim", "px4"] if params.autopilot == PX4 else ["simulate"]),
         "--trial",
         f"{params.seed}:{index}",
         "--slope-deg",

@@ -77,6 +77,7 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
     ("tof_noise", _b, "ToF noise model on"),
     ("gear", _s, "gear fidelity"),
     ("localization", _s, "what the autopilot flew on: truth, gps, vision-model, vision-render"),
+    ("autopilot", _s, "who flew: in-process (QR01's PX4-like autopilot) or px4 (PX4 SITL)"),
     ("success", _b, "landed if attempted, correctly refused if refused"),
     ("attempted", _b, "landing attempted (not refused)"),
     ("landed", _b, "judged landed from the physics"),
@@ -98,6 +99,8 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
     ("est_error_max_m", _f, "largest horizontal estimate-minus-truth distance, m"),
     ("sim_time_s", _f, "simulated time of the run, s"),
     ("wall_s", _f, "wall time of the trial in its worker, s"),
+    ("real_time_factor", _f, "px4: simulated s per wall s of the lockstep (None in process)"),
+    ("px4_instance", _i, "px4: the PX4 SITL instance number that flew it"),
     ("worker", _s, "host:pid that ran it"),
     ("executor", _s, "local:K or ray:ADDRESS"),
     ("session", _s, "id of the invocation that ran it"),
@@ -106,7 +109,16 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
 ]
 SCHEMA = pa.schema([pa.field(n, t) for n, t, _ in COLUMNS])
 # columns that depend on how and when a trial ran, not on its scenario
-VOLATILE = ("wall_s", "worker", "executor", "session", "session_start_unix", "finished_unix")
+VOLATILE = (
+    "wall_s",
+    "worker",
+    "executor",
+    "session",
+    "session_start_unix",
+    "finished_unix",
+    "real_time_factor",
+    "px4_instance",
+)
 
 
 def deterministic(table: pa.Table) -> pa.Table:
@@ -323,6 +335,7 @@ class CampaignStore:
             "noise": "--noise",
             "gear": "--gear",
             "localization": "--localization",
+            "autopilot": "--px4",
             "config_sha256": "--config",
         }
         new, old = self.params.to_json(), stored.to_json()

@@ -2,7 +2,8 @@
 
     qr01 campaign --trials N [--slope-deg A:B] [--wind-mps W] [--noise on|off]
                   [--gear linkage|kinematic] [--localization MODE] [--seed S]
-                  [--workers K | --ray ADDRESS] --out DIR [--json]
+                  [--workers K | --ray ADDRESS | --px4 [--px4-bin PATH]
+                  [--px4-instances K] [--px4-instance-base N]] --out DIR [--json]
                   [--allow-version-change]
 
 Run the same command again to resume an interrupted campaign; a resume also retries the
@@ -21,6 +22,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from qr01.campaign.scenarios import (
+    IN_PROCESS,
+    PX4,
     CampaignError,
     CampaignParams,
     check_wind,
@@ -43,6 +46,7 @@ from qr01.cli.simulate import add_localization_flag
 from qr01.config import VehicleConfig
 
 if TYPE_CHECKING:
+    from qr01.campaign.px4 import Px4Setup
     from qr01.campaign.runner import SessionInfo, TrialError
     from qr01.campaign.store import CampaignStore
     from qr01.campaign.throughput import PhysicsLimit
@@ -94,6 +98,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run on Ray: auto (running cluster), local (start one here), "
         "HOST:PORT or ray://HOST:PORT",
     )
+    where.add_argument(
+        "--px4",
+        action="store_true",
+        help="fly every trial on real PX4 SITL (qr01 sim px4), in lockstep as fast as the "
+        "cores allow; inside a loopback-only network namespace",
+    )
+    parser.add_argument(
+        "--px4-bin",
+        default=None,
+        metavar="PATH",
+        help="--px4: PX4 SITL's bin/px4 (default: $QR01_PX4_BIN)",
+    )
+    parser.add_argument(
+        "--px4-instances",
+        type=int,
+        default=None,
+        metavar="K",
+        help="--px4: PX4 instances flying at once, each with its own ports and folder (default 1)",
+    )
+    parser.add_argument(
+        "--px4-instance-base",
+        type=int,
+        default=None,
+        metavar="N",
+        help="--px4: use instances N .. N+K-1 (default: the K lowest free ones)",
+    )
     parser.add_argument(
         "--out",
         type=folder,
@@ -127,7 +157,41 @@ def params_from_args(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignPa
         gear=args.gear or cfg.sim.gear,
         config_sha256=config_digest(cfg),
         localization=args.localization,
+        autopilot=PX4 if args.px4 else IN_PROCESS,
     )
+
+
+def px4_setup_from_args(args: argparse.Namespace) -> Px4Setup | None:
+    """The PX4 setup of ``--px4`` (None without it): the binary, free instances, and a
+    loopback-only network namespace.
+
+    Raises
+    ------
+    CampaignError
+        A ``--px4-*`` flag without ``--px4``, a missing or non-executable binary, an instance
+        that is taken, or a network interface other than loopback.
+    """
+    from qr01.campaign.px4 import Px4Setup, instance_free, instance_numbers
+    from qr01.sim.px4_sitl import Px4RunError, check_loopback_only, resolve_px4_bin
+
+    extra = {
+        "--px4-bin": args.px4_bin,
+        "--px4-instances": args.px4_instances,
+        "--px4-instance-base": args.px4_instance_base,
+    }
+    if not args.px4:
+        given = [flag for flag, v in extra.items() if v is not None]
+        if given:
+            raise CampaignError(f"{', '.join(given)} needs --px4")
+        return None
+    try:
+        px4_bin = resolve_px4_bin(args.px4_bin)
+        count = 1 if args.px4_instances is None else args.px4_instances
+        instances = instance_numbers(count, args.px4_instance_base, instance_free)
+        check_loopback_only(False)
+    except Px4RunError as err:
+        raise CampaignError(str(err)) from None
+    return Px4Setup(px4_bin, tuple(instances))
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -173,7 +237,9 @@ def _progress(console):
     )
 
 
-def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore:
+def _check_inputs(
+    args: argparse.Namespace, cfg: VehicleConfig
+) -> tuple[CampaignStore, Px4Setup | None]:
     from qr01.campaign.runner import check_ray_address, check_workers
     from qr01.campaign.store import CampaignStore
 
@@ -182,7 +248,9 @@ def _check_inputs(args: argparse.Namespace, cfg: VehicleConfig) -> CampaignStore
         check_workers(args.workers)
     if args.ray is not None:
         check_ray_address(args.ray)
-    return CampaignStore(args.out, params, allow_version_change=args.allow_version_change)
+    px4 = px4_setup_from_args(args)  # before the folder: a refused run writes nothing
+    store = CampaignStore(args.out, params, allow_version_change=args.allow_version_change)
+    return store, px4
 
 
 def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
@@ -198,12 +266,12 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
         if args.ray is not None:
             # connect before the folder is created: a wrong address leaves nothing behind
             started_ray = ray_connect(check_ray_address(args.ray))
-        store = _check_inputs(args, cfg)
+        store, px4 = _check_inputs(args, cfg)
     except (CampaignError, StoreWriteError) as err:
         _ray_shutdown(started_ray)
         return error(str(err))
     try:
-        return _run(args, cfg, store)
+        return _run(args, cfg, store, px4)
     except StoreWriteError as err:  # a full disk: the workers are stopped, the rows kept
         return error(str(err))
     finally:
@@ -218,7 +286,9 @@ def _ray_shutdown(started: bool) -> None:
         ray.shutdown()
 
 
-def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> int:
+def _run(
+    args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore, px4: Px4Setup | None
+) -> int:
     from rich.console import Console
 
     from qr01.campaign.plots import plot_campaign
@@ -251,6 +321,7 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
             store,
             workers=args.workers or default_workers(),
             ray_address=args.ray,
+            px4=px4,
             on_row=on_row,
         )
     table = store.table()
@@ -262,6 +333,16 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
     limit = _physics_limit(cfg, store, info, throughput(table)["sessions"])
     if limit is not None:
         summary["physics_limit"] = limit.to_json()
+    px4_part: dict[str, Any] | None = None
+    if px4 is not None:
+        from qr01.campaign.px4 import PX4_RUNS_DIR, rtf_summary
+
+        summary["px4"] = px4_part = {
+            "bin": str(px4.px4_bin),
+            "instances": list(px4.instances),
+            "real_time_factor": rtf_summary(table),
+            "failed_runs": f"{PX4_RUNS_DIR}/",
+        }
     loads = _loads_section(args.out)
     if loads is not None:
         summary["loads"] = loads
@@ -277,6 +358,8 @@ def _run(args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore) -> 
         _print_report(Console(), summary, info.executor)
         if limit is not None:
             console.print(f"this run: {limit.line()}", highlight=False, soft_wrap=True)
+        if px4_part is not None:
+            _print_rtf(px4_part, args.out)
         console.print(f"campaign folder: {args.out}/ ({len(files)} files + trials/)")
     if summary["errored"]:
         _print_errored(summary, args.out)
@@ -310,6 +393,25 @@ def _physics_limit(
         info.workers,
         raw_real_time_factor(cfg, store.params),
         sum(sim_s) / len(sim_s),
+    )
+
+
+def _print_rtf(px4: dict[str, Any], out: Path) -> None:
+    """The real-time factors of a PX4 campaign, and where its failed trials' runs are."""
+    r = px4["real_time_factor"]
+    if not r["trials"]:
+        return
+    line = (
+        f"PX4 real-time factor: per trial median {r['trial_median']:.2f} "
+        f"({r['trial_min']:.2f}-{r['trial_max']:.2f})"
+    )
+    if "overall" in r:
+        line += f", this run {r['overall']:.2f} (instances {px4['instances']} together)"
+    console.print(line, highlight=False, soft_wrap=True)
+    console.print(
+        f"failed and errored trials keep their PX4 run (px4.ulg) in {out / px4['failed_runs']}",
+        highlight=False,
+        soft_wrap=True,
     )
 
 

@@ -78,6 +78,52 @@ if TYPE_CHECKING:
 # ------------------------------------------------------------------------------ mission
 
 
+class SimClock:
+    """The simulation's time as the mission thread's clock and sleep.
+
+    In lockstep the bridge runs as fast as PX4 answers (``speed`` None: ahead of the wall
+    clock on an idle machine, behind it on a loaded one). A mission that slept its tick
+    period in wall seconds would then tick at a third of its rate at three times real time,
+    so :meth:`sleep` waits for simulated time: the bridge calls :meth:`ticked` after every
+    sensor period. Once :meth:`stop` is called (the lockstep is over and simulated time no
+    longer moves) it sleeps in wall seconds, so the mission's link-loss checks still run.
+
+    Parameters
+    ----------
+    now : callable
+        The simulation's time (s).
+    """
+
+    WAIT_S = 0.05  # wall time between checks, should a notification be missed
+
+    def __init__(self, now: Callable[[], float]):
+        self.now = now
+        self._cond = threading.Condition()
+        self._stopped = False
+
+    def ticked(self) -> None:
+        """Simulated time moved (called by the lockstep loop)."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def stop(self) -> None:
+        """Simulated time no longer moves: sleep in wall seconds from now on."""
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
+
+    def sleep(self, dt_s: float) -> None:
+        """Return once ``dt_s`` of simulated time has passed (or, after :meth:`stop`, of
+        wall time)."""
+        target = self.now() + dt_s
+        with self._cond:
+            while not self._stopped and self.now() < target:
+                self._cond.wait(self.WAIT_S)
+            stopped = self._stopped
+        if stopped:
+            time.sleep(max(0.0, min(dt_s, target - self.now())))
+
+
 class _Progress(RunObserver):
     """A RunObserver that keeps the mission's phase and target for the progress line."""
 
@@ -119,6 +165,9 @@ class MissionThread(threading.Thread):
     sim_clock : callable, optional
         The simulation's time (s): the mission's clock (see :meth:`_clock`); default the
         wall clock.
+    sim_sleep : callable, optional
+        Sleep for this many seconds of the mission's clock (:meth:`SimClock.sleep`);
+        default ``time.sleep`` (right for the wall clock only).
     dds_domain : int, optional
         Fly over uXRCE-DDS (:class:`~qr01.hw.dds.link.DdsVehicle` on this domain) instead
         of MAVLink on ``url``.
@@ -141,6 +190,7 @@ class MissionThread(threading.Thread):
         plane_fixes: bool = False,
         devices_key: Any | None = None,
         sim_clock: Callable[[], float] | None = None,
+        sim_sleep: Callable[[float], None] | None = None,
         dds_domain: int | None = None,
     ):
         super().__init__(name="qr01-fly", daemon=True)
@@ -159,6 +209,7 @@ class MissionThread(threading.Thread):
         self.t0_wall: float | None = None  # fly's clock origin (time.monotonic)
         self.t0_sim: float | None = None  # the same instant in simulated (PX4's) time
         self.sim_clock = sim_clock
+        self.sim_sleep = sim_sleep or time.sleep
         self.waited_ready = False
 
     def _clock(self) -> float:
@@ -236,6 +287,7 @@ class MissionThread(threading.Thread):
                 max_time_s=self.max_time_s,
                 observers=observers,
                 clock=self._clock,
+                sleep=self.sim_sleep,
                 plane_fixes=self.plane_fixes,
             )
         except Exception as err:  # reported in the summary, never a traceback
@@ -294,7 +346,7 @@ def run_px4(
     bridge_only: bool = False,
     gear: str | None = None,
     airframe: str = "file",
-    speed: float = 1.0,
+    speed: float | None = 1.0,
     max_time_s: float | None = None,
     boot_timeout_s: float = 60.0,
     stop_timeout_s: float = 10.0,
@@ -323,9 +375,10 @@ def run_px4(
     gear : {"linkage", "kinematic"}, optional
     airframe : {"file", "env"}
         See :func:`prepare_px4`.
-    speed : float
-        Simulated seconds per wall second (1: real time, what ``qr01 fly`` expects: its
-        clock is the wall clock).
+    speed : float or None
+        Simulated seconds per wall second once in lockstep (1: real time; None: as fast as
+        PX4 and the physics answer, what ``qr01 campaign --px4`` uses). The mission runs on
+        the simulation's clock either way (:class:`SimClock`).
     max_time_s : float, optional
         Simulated-time limit (s); default 90 s + 120 s per plane.
     boot_timeout_s : float
@@ -385,7 +438,7 @@ def _run_claimed(
     bridge_only: bool,
     gear: str | None,
     airframe: str,
-    speed: float,
+    speed: float | None,
     max_time_s: float | None,
     boot_timeout_s: float,
     stop_timeout_s: float,
@@ -428,6 +481,7 @@ def _run_claimed(
         truth_hz=TRUTH_HZ,
         localization=localization,
     )
+    clock = SimClock(lambda: bridge.sim.time_s)
     stop = threading.Event()
     old = {}
     if threading.current_thread() is threading.main_thread():
@@ -473,12 +527,14 @@ def _run_claimed(
                     signing_key=signing_key,
                     plane_fixes=localization == "vision-model",
                     devices_key=bridge.devices.session_key,
-                    sim_clock=lambda: bridge.sim.time_s,
+                    sim_clock=clock.now,
+                    sim_sleep=clock.sleep,
                     dds_domain=None if dds is None else dds.domain_id,
                 )
                 mission.start()
-            ended = _lockstep(bridge, proc, mission, stop, budget, log)
+            ended = _lockstep(bridge, proc, mission, stop, budget, log, clock)
     finally:
+        clock.stop()
         for s, h in old.items():
             signal.signal(s, h)
         summary = bridge.summary()
@@ -607,6 +663,7 @@ def _lockstep(
     stop: threading.Event,
     budget_s: float,
     log: Log,
+    clock: SimClock | None = None,
 ) -> str:
     """Step the bridge until the mission ends, PX4 goes, a signal or the time limit."""
     next_report = 10.0
@@ -615,6 +672,8 @@ def _lockstep(
             return "interrupted"
         if not bridge.step_once().connected:
             return PX4_CLOSED
+        if clock is not None:
+            clock.ticked()
         t = bridge.sim.time_s
         if mission is not None and not mission.is_alive():
             return "mission over" if mission.result is not None else "mission could not start"
@@ -631,4 +690,4 @@ def _lockstep(
             log(f"sim {t:5.0f} s{phase}, PX4 armed {bridge.px4_armed}, missed {st.missed}")
 
 
-__all__ = ["MissionThread", "Px4RunResult", "run_px4"]
+__all__ = ["MissionThread", "Px4RunResult", "SimClock", "run_px4"]
