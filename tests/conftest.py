@@ -123,3 +123,28 @@ def udp_ports_of(pid: int) -> set[int]:
         if cols[9] in inodes:
             ports.add(int(cols[1].split(":")[1], 16))
     return ports
+
+
+def loopback_netns_prefix(request: pytest.FixtureRequest) -> list[str]:
+    """[] inside a loopback-only namespace, else ``ip netns exec NAME`` of a fresh one (made
+    with ``ip netns add``, deleted at the end of the test), else skip: PX4 binds every
+    interface."""
+    import shutil
+
+    from qr01.sim.px4_sitl import interfaces_up
+
+    if all(lo for _, lo in interfaces_up()):
+        return []
+    ip = shutil.which("ip")
+    if ip is None or os.geteuid() != 0:
+        pytest.skip(
+            "not in a loopback-only network namespace and cannot make one (needs root and "
+            "iproute2): run `ip netns exec px4ns pytest -m px4`"
+        )
+    name = f"qr01test{os.getpid()}"
+    made = subprocess.run([ip, "netns", "add", name], capture_output=True, text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot make a network namespace: {made.stderr.strip()}")
+    request.addfinalizer(lambda: subprocess.run([ip, "netns", "delete", name], check=False))
+    subprocess.run([ip, "-n", name, "link", "set", "lo", "up"], check=True)
+    return [ip, "netns", "exec", name]

@@ -12,43 +12,24 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import loopback_netns_prefix
 
-from qr01.sim.px4_sitl import PX4_BIN_ENV, interfaces_up
+from qr01.sim.px4_sitl import PX4_BIN_ENV
 
 pytestmark = pytest.mark.px4
 SRC = Path(__file__).resolve().parents[2] / "src"
-
-
-def _netns_prefix(request: pytest.FixtureRequest) -> list[str]:
-    """[] inside a loopback-only namespace, else ``ip netns exec NAME`` of a fresh one."""
-    if all(lo for _, lo in interfaces_up()):
-        return []
-    ip = shutil.which("ip")
-    if ip is None or os.geteuid() != 0:
-        pytest.skip(
-            "not in a loopback-only network namespace and cannot make one (needs root and "
-            "iproute2): run `ip netns exec px4ns pytest -m px4`"
-        )
-    name = f"qr01test{os.getpid()}"
-    made = subprocess.run([ip, "netns", "add", name], capture_output=True, text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot make a network namespace: {made.stderr.strip()}")
-    request.addfinalizer(lambda: subprocess.run([ip, "netns", "delete", name], check=False))
-    subprocess.run([ip, "-n", name, "link", "set", "lo", "up"], check=True)
-    return [ip, "netns", "exec", name]
 
 
 def test_real_px4_lands_on_the_thesis_planes(request, tmp_path):
     px4_bin = os.environ.get(PX4_BIN_ENV)
     if not px4_bin:
         pytest.skip(f"set {PX4_BIN_ENV} to PX4 SITL's build/px4_sitl_default/bin/px4")
-    prefix = _netns_prefix(request)
+    prefix = loopback_netns_prefix(request)
     cmd = [*prefix, sys.executable, "-m", "qr01.cli", "sim", "px4", "--px4-bin", px4_bin]
     cmd += ["--out", str(tmp_path / "run"), "--json", "--no-plots"]
     if os.environ.get("QR01_PX4_TEST_CONFIG"):
@@ -66,7 +47,7 @@ def test_real_px4_lands_on_the_thesis_planes(request, tmp_path):
 
 
 def _fly_px4(request, px4_bin: str, tmp_path: Path, *extra: str) -> dict:
-    prefix = _netns_prefix(request)
+    prefix = loopback_netns_prefix(request)
     cmd = [*prefix, sys.executable, "-m", "qr01.cli", "sim", "px4", "--px4-bin", px4_bin]
     cmd += ["--out", str(tmp_path / "run"), "--json", "--no-plots", *extra]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")]))
