@@ -250,6 +250,8 @@ def px4_row(
         row["failure_reason"] = failure_reason(row["failure"])
     row["est_error_max_m"] = None
     row["sim_time_s"] = summary["sim_time_s"]
+    # PX4 boots and aligns EKF2 on simulated time before the mission may start
+    row["mission_start_s"] = fly.get("t0_sim")
     row["real_time_factor"] = summary.get("real_time_factor")
     row["px4_instance"] = instance
     return row

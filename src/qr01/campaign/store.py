@@ -98,6 +98,7 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
     ("onboard_failure", _s, "why the onboard verdict failed the landing"),
     ("est_error_max_m", _f, "largest horizontal estimate-minus-truth distance, m"),
     ("sim_time_s", _f, "simulated time of the run, s"),
+    ("mission_start_s", _f, "px4: simulated time the mission started (PX4 ready), s"),
     ("wall_s", _f, "wall time of the trial in its worker, s"),
     ("real_time_factor", _f, "px4: simulated s per wall s of the lockstep (None in process)"),
     ("px4_instance", _i, "px4: the PX4 SITL instance number that flew it"),
