@@ -282,6 +282,8 @@ def run_px4_trial(
     not. Raises :class:`~qr01.campaign.runner.TrialInterruptedError` when a signal stopped
     the session: its partial result must not be stored.
     """
+    import resource
+
     from qr01.campaign.runner import (
         EXCEPTION,
         TIMEOUT,
@@ -295,6 +297,9 @@ def run_px4_trial(
     from qr01.sim.px4_run import run_px4
 
     t0 = time.perf_counter()
+    # PX4 is this worker's only child while the trial runs: its CPU time is the children's
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    c0 = time.process_time()
     folder = trial_folder(campaign_dir, index)
     shutil.rmtree(folder, ignore_errors=True)  # an earlier, interrupted attempt
     result: Any
@@ -316,7 +321,13 @@ def run_px4_trial(
         if run.interrupted:
             raise TrialInterruptedError(f"trial {index} interrupted")
         result = px4_row(params, index, run.summary, instance)
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
         result |= {
+            "px4_cpu_s": children.ru_utime
+            + children.ru_stime
+            - children0.ru_utime
+            - children0.ru_stime,
+            "cpu_s": time.process_time() - c0,
             "wall_s": time.perf_counter() - t0,
             "worker": _worker_name(),
             "finished_unix": time.time(),

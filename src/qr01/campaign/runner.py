@@ -302,7 +302,7 @@ def run_trial(
     the campaign for good (a resume runs the trial again). One such trial does not end the
     campaign.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         with trial_watchdog(trial_timeout_s(cfg)):
             row = _fly(cfg, params, index)
@@ -314,6 +314,7 @@ def run_trial(
         return _trial_error(index, EXCEPTION, err, t0)
     row |= {
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
         "worker": _worker_name(),
         "finished_unix": time.time(),
     }

@@ -100,6 +100,8 @@ COLUMNS: list[tuple[str, pa.DataType, str]] = [
     ("sim_time_s", _f, "simulated time of the run, s"),
     ("mission_start_s", _f, "px4: simulated time the mission started (PX4 ready), s"),
     ("wall_s", _f, "wall time of the trial in its worker, s"),
+    ("cpu_s", _f, "CPU time of the trial in its worker process (px4: without PX4), s"),
+    ("px4_cpu_s", _f, "px4: CPU time of the PX4 SITL process, s"),
     ("real_time_factor", _f, "px4: simulated s per wall s of the lockstep (None in process)"),
     ("px4_instance", _i, "px4: the PX4 SITL instance number that flew it"),
     ("worker", _s, "host:pid that ran it"),
@@ -119,6 +121,8 @@ VOLATILE = (
     "finished_unix",
     "real_time_factor",
     "px4_instance",
+    "px4_cpu_s",
+    "cpu_s",
 )
 
 
