@@ -2,7 +2,8 @@
 
     python bench/campaign_pairs.py IN_PROCESS_DIR PX4_DIR [MORE_DIRS ...] [--markdown]
 
-Each folder is a ``qr01 campaign`` folder (``results.parquet``). For every campaign: success
+Each folder is a ``qr01 campaign`` folder (its ``trials/``, so also one still running). For
+every campaign: success
 with its Wilson 95 % interval, tilt at rest, touchdown speed, mission time and descent time
 (median, p95 and max over the trials that landed), the slope estimate's error, and the
 real-time factor of PX4 trials; then, for the first folder against each other one, the trials
@@ -25,11 +26,17 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from qr01.campaign.stats import wilson_interval
+from qr01.campaign.store import SCHEMA, TRIALS_DIR
 
 
 def _rows(folder: Path) -> dict[int, dict[str, Any]]:
-    table = pq.read_table(folder / "results.parquet")
-    return {r["trial"]: r for r in table.to_pylist()}
+    """The finished rows of a campaign folder, also while it runs (its trial files; the
+    store's lock is not taken)."""
+    rows = {}
+    for path in sorted((folder / TRIALS_DIR).glob("trial-*.parquet")):
+        for r in pq.read_table(path, schema=SCHEMA).to_pylist():
+            rows[r["trial"]] = r
+    return rows
 
 
 def _label(folder: Path, rows: dict[int, dict[str, Any]]) -> str:

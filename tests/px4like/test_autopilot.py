@@ -4,6 +4,7 @@ arming/disarming rules, land detector."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from qr01.config import override
 from qr01.control.mission import touchdown_descent_mps
@@ -134,3 +135,47 @@ def test_the_land_detector_needs_a_commanded_descent_as_px4s(cfg):
     assert cfg.mission.descent_slow_mps < least < touchdown_descent_mps(cfg)
     assert _touchdown(cfg, cfg.mission.descent_slow_mps) == (False, False)
     assert _touchdown(cfg, touchdown_descent_mps(cfg)) == (True, True)
+
+
+def _land_and_watch(cfg, seconds=8.0):
+    """Take off to 0.6 m, descend at the mission's touchdown speed onto the floor; the times
+    at which 'landed' came and the autopilot disarmed itself (None: it did not)."""
+    sim, ap = _setup(cfg)
+    _fly(cfg, 1.2, ap, sim)
+    sp = PositionSetpoint(np.array([0.0, 0.0, 0.6]))
+    ap.send_setpoint(sp, sim.time_s)
+    assert ap.set_offboard(sim.time_s) and ap.arm()
+    _fly(cfg, 4.0, ap, sim, sp)
+    assert not ap.landed
+    down = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, -0.5]))
+    landed_at = disarmed_at = None
+    for _ in range(round(seconds * cfg.autopilot.control_hz)):
+        _fly(cfg, 1.0 / cfg.autopilot.control_hz, ap, sim, down)
+        if ap.landed and landed_at is None:
+            landed_at = sim.time_s
+        if not ap.armed and disarmed_at is None:
+            disarmed_at = sim.time_s
+    return ap, landed_at, disarmed_at
+
+
+def test_it_disarms_itself_com_disarm_land_after_landing_as_px4(cfg):
+    """PX4's commander disarms once "landed" held COM_DISARM_LAND (2 s by default) after a
+    take-off since arming (handleAutoDisarm): real PX4 did so in every campaign trial, and
+    the in-process autopilot, without it, held the mission's whole 5 s touchdown."""
+    ap, landed_at, disarmed_at = _land_and_watch(cfg)
+    assert landed_at is not None and disarmed_at is not None
+    tick = 1.0 / cfg.autopilot.control_hz
+    assert disarmed_at - landed_at == pytest.approx(cfg.autopilot.disarm_land_s, abs=2 * tick)
+    assert ap.events.disarmed_by_landing == 1 and ap.landed
+
+
+def test_no_auto_disarm_when_switched_off_or_before_a_take_off(cfg):
+    off = override(cfg, autopilot={"disarm_land_s": 0.0})
+    ap, landed_at, disarmed_at = _land_and_watch(off)
+    assert landed_at is not None and disarmed_at is None and ap.armed
+    # armed on the ground and never airborne: COM_DISARM_LAND does not apply
+    sim, ap = _setup(cfg)
+    _fly(cfg, 1.2, ap, sim)
+    assert ap.arm()
+    _fly(cfg, 3.0 * cfg.autopilot.disarm_land_s, ap, sim)
+    assert ap.armed and ap.landed and ap.events.disarmed_by_landing == 0

@@ -515,6 +515,14 @@ class AutopilotConfig(_Section):
         0.3, gt=0.0, le=1.0, description="Collective below this fraction of hover: landed."
     )
     land_time_s: float = Field(1.0, ge=0.0, le=10.0, description="Conditions must hold this long.")
+    disarm_land_s: float = Field(
+        2.0,
+        ge=0.0,
+        le=60.0,
+        description="COM_DISARM_LAND: disarm by itself once landed this long after a take-off "
+        "(PX4's default 2 s; 0: never). Real PX4 did it in every campaign trial, 3.7 s after "
+        "the touchdown phase began, before the mission's 5 s hold was over.",
+    )
     offboard_loss_action: Literal["return", "hold", "land"] = Field(
         "return",
         description="What the autopilot does when the offboard stream stops for "

@@ -13,6 +13,8 @@ Semantics follow PX4 as far as QR01 uses them:
   least 1.1 x LNDMC_Z_VEL_MAX with no vertical motion (so a slower touchdown is never
   detected, as with PX4); it declares "landed" when vertical speed, horizontal speed and
   rotation rate are below their limits and the collective thrust is low, for ``land_time_s``;
+- once landed for ``disarm_land_s`` after a take-off since arming it disarms by itself, in
+  any mode (PX4's COM_DISARM_LAND, 2 s by default; 0: never);
 - ``land`` mode descends at a fixed rate and disarms once landed; ``takeoff`` climbs to a
   height above where it armed and then holds (PX4's AUTO.TAKEOFF, MIS_TAKEOFF_ALT);
 - armed on the ground outside offboard and takeoff, the rotors idle and the land detector
@@ -110,6 +112,7 @@ class AutopilotEvents:
 
     offboard_losses: int = 0
     rejected: list[str] = field(default_factory=list)
+    disarmed_by_landing: int = 0
 
 
 class Autopilot:
@@ -140,6 +143,8 @@ class Autopilot:
         self._hold: PositionSetpoint | None = None
         self._home: tuple[float, float, float] | None = None  # where it armed, world ENU
         self._landed_since: float | None = None
+        self._landed_at: float | None = None  # when "landed" last became true
+        self._taken_off = False  # since arming (PX4's _have_taken_off_since_arming)
         self._collective = 0.0
         self._contact_s = 0.0
         self._attitude: AttitudeTarget | None = None  # the stream is attitude, not position
@@ -248,6 +253,7 @@ class Autopilot:
             return False
         self.controller.reset()
         self._home = None  # taken at the first armed tick
+        self._taken_off = False
         self.armed = True
         return True
 
@@ -366,6 +372,19 @@ class Autopilot:
         # once landed (at boot, too) it stays landed while calm, as PX4's detector
         self.landed = self.landed or t - self._landed_since >= c.land_time_s
 
+    def _auto_disarm_due(self, t: float) -> bool:
+        """PX4's auto-disarm on landing: armed, taken off since arming, landed for
+        ``disarm_land_s`` (commander's handleAutoDisarm)."""
+        wait = self.cfg.disarm_land_s
+        return (
+            wait > 0.0
+            and self.armed
+            and self._taken_off
+            and self.landed
+            and self._landed_at is not None
+            and t - self._landed_at >= wait
+        )
+
     def update(
         self,
         t: float,
@@ -400,7 +419,15 @@ class Autopilot:
         vel: Vec = (vel_mps[0], vel_mps[1], vel_mps[2])
         quat: Quat = (quat_wxyz[0], quat_wxyz[1], quat_wxyz[2], quat_wxyz[3])
         rate: Vec = (rate_radps[0], rate_radps[1], rate_radps[2])
+        was_landed = self.landed
         self._detect_landing(vel, rate, t)
+        if self.landed and not was_landed:
+            self._landed_at = t
+        if self.armed and not self.landed:
+            self._taken_off = True
+        if self._auto_disarm_due(t):
+            self.disarm()
+            self.events.disarmed_by_landing += 1
         if not self.armed:
             self._collective = 0.0
             return [0.0, 0.0, 0.0, 0.0]

@@ -199,6 +199,7 @@ def airframe_params(
         ),
         *mission_params(cfg),
         _from_table(cfg, "RTL_RETURN_ALT", "as QR01's autopilot"),
+        _from_table(cfg, "COM_DISARM_LAND", "as QR01's autopilot (PX4's default 2 s)"),
         ParamValue("COM_RC_IN_MODE", 4, "no manual control: offboard needs no remote"),
         ParamValue("NAV_DLL_ACT", 0, "no GCS-loss failsafe"),
         ParamValue("COM_ARM_WO_GPS", 1, "PX4 default; the bridge sends GPS"),

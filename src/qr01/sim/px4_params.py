@@ -90,6 +90,7 @@ PARAMS: tuple[Px4Param, ...] = (
     Px4Param("LNDMC_XY_VEL_MAX", "REAL32", "m/s", "autopilot", "land_xy_vel_max_mps"),
     Px4Param("LNDMC_ROT_MAX", "REAL32", "deg/s", "autopilot", "land_rot_max_dps"),
     Px4Param("LNDMC_TRIG_TIME", "REAL32", "s", "autopilot", "land_time_s"),
+    Px4Param("COM_DISARM_LAND", "REAL32", "s", "autopilot", "disarm_land_s"),
     Px4Param("RTL_RETURN_ALT", "REAL32", "m", "autopilot", "return_altitude_m"),
     Px4Param("MIS_TAKEOFF_ALT", "REAL32", "m", "serve", "takeoff_alt_m"),
     Px4Param("COM_DL_LOSS_T", "INT32", "s", "serve", "client_lost_s"),
