@@ -1,6 +1,6 @@
 """Paired campaigns side by side: the same seeds flown in process and on real PX4 SITL.
 
-    python bench/campaign_pairs.py IN_PROCESS_DIR PX4_DIR [MORE_DIRS ...] [--markdown]
+    python bench/campaign_pairs.py IN_PROCESS_DIR PX4_DIR [MORE_DIRS ...] [--pairs] [--json]
 
 Each folder is a ``qr01 campaign`` folder (its ``trials/``, so also one still running). For
 every campaign: success
@@ -98,6 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("folders", nargs="+", type=Path)
     ap.add_argument("--json", action="store_true", help="print the entries as JSON")
+    ap.add_argument(
+        "--pairs",
+        action="store_true",
+        help="compare folders 1 with 2, 3 with 4, ... (default: the first with each other)",
+    )
     args = ap.parse_args(argv)
     runs = [_rows(f) for f in args.folders]
     labels = [_label(f, r) for f, r in zip(args.folders, runs, strict=True)]
@@ -109,9 +114,14 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|" + "---:|" * len(labels))
     for key in stats[0]:
         print(f"| {key} | " + " | ".join(s[key] for s in stats) + " |")
-    for label, r in zip(labels[1:], runs[1:], strict=True):
-        print(f"\n{labels[0]} against {label}:")
-        for line in differences(runs[0], r):
+    pairs = (
+        [(k, k + 1) for k in range(0, len(runs) - 1, 2)]
+        if args.pairs
+        else [(0, k) for k in range(1, len(runs))]
+    )
+    for a, b in pairs:
+        print(f"\n{labels[a]} against {labels[b]}:")
+        for line in differences(runs[a], runs[b]):
             print(f"- {line}")
     return 0
 

@@ -13,6 +13,9 @@ Semantics follow PX4 as far as QR01 uses them:
   least 1.1 x LNDMC_Z_VEL_MAX with no vertical motion (so a slower touchdown is never
   detected, as with PX4); it declares "landed" when vertical speed, horizontal speed and
   rotation rate are below their limits and the collective thrust is low, for ``land_time_s``;
+- in ground contact the collective ramps down and the cascade makes no horizontal
+  correction (level thrust, horizontal integrator cleared), as PX4's position controller
+  (``flying_but_ground_contact``): a drifting estimate cannot tilt the vehicle on its pads;
 - once landed for ``disarm_land_s`` after a take-off since arming it disarms by itself, in
   any mode (PX4's COM_DISARM_LAND, 2 s by default; 0: never);
 - ``land`` mode descends at a fixed rate and disarms once landed; ``takeoff`` climbs to a
@@ -448,12 +451,14 @@ class Autopilot:
             if t - self._setpoint_time <= self.cfg.offboard_loss_timeout_s:
                 return self._fly_attitude(self._attitude, quat, rate)
         sp = self._active_setpoint(pos, yaw, t)
-        # on ground contact the collective ramps down, as PX4 does before "maybe landed"
+        # on ground contact the collective ramps down and the attitude holds level with no
+        # horizontal correction, as PX4's position controller does before "maybe landed"
         self._contact_s = self._contact_s + self.dt if self._ground_contact(sp, vel) else 0.0
         ramp = min(1.0, max(0.0, (self._contact_s - GROUND_CONTACT_S) / THRUST_RAMP_S))
         self.controller.collective_max_n = (1.0 - ramp) * 4 * self.controller.air.max_thrust_n
         if ramp > 0.0:
             self.controller.freeze_integrators()
+            self.controller.hold_level()
         thrust = self.controller.update(sp, pos, vel, quat, rate, self.dt)
         if not math.isfinite(thrust[0] + thrust[1] + thrust[2] + thrust[3]) and not all(
             math.isfinite(x) for x in thrust

@@ -190,10 +190,19 @@ class FlightController:
         self._collective = 0.0
         self.collective_max_n = math.inf
         self._frozen = False
+        self._level = False
 
     def freeze_integrators(self) -> None:
         """Stop the velocity integrator for this update (pads pressing on the ground)."""
         self._frozen = True
+
+    def hold_level(self) -> None:
+        """No horizontal correction in this update: the thrust points straight up and the
+        horizontal velocity integrator is cleared. PX4's position controller does this once
+        its land detector has ground contact (``flying_but_ground_contact``: an empty
+        set-point, integrators reset), so that an estimate drifting while the pads stand on
+        the ground cannot tilt the vehicle on them."""
+        self._level = True
 
     # -------------------------------------------------------------- position
     def velocity_setpoint(self, sp: PositionSetpoint, pos: Vec) -> list[float]:
@@ -225,6 +234,9 @@ class FlightController:
             for k in range(3)
         ]
         force[2] += m * GRAVITY_MPS2
+        if self._level:
+            force[0] = force[1] = 0.0
+            self._vel_int[0] = self._vel_int[1] = 0.0
         f_max = 4.0 * self.air.max_thrust_n * g.thrust_max_frac
         f_min = 4.0 * self.air.max_thrust_n * g.thrust_min_frac
         # vertical priority, then the tilt and the remaining thrust cap the horizontal part
@@ -350,5 +362,5 @@ class FlightController:
         rate_sp = self.rate_setpoint(tuple(q), q_sp)  # type: ignore[arg-type]
         self.last_rate_sp = rate_sp
         torque = self.torque_setpoint(rate_sp, tuple(rate_body), dt)  # type: ignore[arg-type]
-        self._frozen = False
+        self._frozen = self._level = False
         return self.allocate(min(self._collective, self.collective_max_n), torque)
