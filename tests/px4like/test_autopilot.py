@@ -179,3 +179,42 @@ def test_no_auto_disarm_when_switched_off_or_before_a_take_off(cfg):
     assert ap.arm()
     _fly(cfg, 3.0 * cfg.autopilot.disarm_land_s, ap, sim)
     assert ap.armed and ap.landed and ap.events.disarmed_by_landing == 0
+
+
+def _tilt_after_contact_with_a_drifting_setpoint(cfg, offset_m=1.0, seconds=2.0):
+    """Descend onto the floor; once in ground contact, move the horizontal set-point
+    ``offset_m`` away, as an estimate dead-reckoning over a plain plane makes it seem; the
+    largest tilt (deg) in the next ``seconds``."""
+    sim, ap = _setup(cfg)
+    _fly(cfg, 1.2, ap, sim)
+    sp = PositionSetpoint(np.array([0.0, 0.0, 0.6]))
+    ap.send_setpoint(sp, sim.time_s)
+    assert ap.set_offboard(sim.time_s) and ap.arm()
+    _fly(cfg, 4.0, ap, sim, sp)
+    vz = -touchdown_descent_mps(cfg)
+    down = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, vz]))
+    dt = 1.0 / cfg.autopilot.control_hz
+    for _ in range(round(6.0 / dt)):
+        _fly(cfg, dt, ap, sim, down)
+        if ap._contact_s > 0.5:  # the contact timer: what the test waits for
+            break
+    else:
+        raise AssertionError("no ground contact")
+    away = PositionSetpoint(np.array([offset_m, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, vz]))
+    tilt = 0.0
+    for _ in range(round(seconds / dt)):
+        _fly(cfg, dt, ap, sim, away)
+        tilt = max(tilt, sim.tilt_deg())
+    return tilt
+
+
+def test_in_ground_contact_a_drifting_setpoint_does_not_tilt_the_vehicle(cfg, monkeypatch):
+    """PX4's position controller makes no correction once its land detector has ground
+    contact; a cascade that kept correcting tipped the vehicle on its pads (in process,
+    vision-model trials 0:40 and 0:41 aborted with 20 deg of tilt, real PX4 landed them)."""
+    level = _tilt_after_contact_with_a_drifting_setpoint(cfg)
+    assert level < 2.0
+    from qr01.px4like.flight import FlightController
+
+    monkeypatch.setattr(FlightController, "hold_level", lambda self: None)
+    assert _tilt_after_contact_with_a_drifting_setpoint(cfg) > 2.0 + level  # the defect
