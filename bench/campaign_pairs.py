@@ -42,7 +42,7 @@ def _rows(folder: Path) -> dict[int, dict[str, Any]]:
 def _label(folder: Path, rows: dict[int, dict[str, Any]]) -> str:
     r = next(iter(rows.values()))
     who = "PX4 SITL" if r.get("autopilot") == "px4" else "in-process"
-    return f"{who}, {r['localization']}"
+    return f"{who}, {r['localization']} ({folder.name})"
 
 
 def mission_time_s(r: dict[str, Any]) -> float | None:
