@@ -40,16 +40,15 @@ from typing import Any
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
 from qr01.config import VehicleConfig
-from qr01.hw.devices import DEVICES_PORT
+from qr01.sim.px4_sitl import DEVICES_PORT, MAX_INSTANCE
+from qr01.sim.px4_sitl import OFFBOARD_PORT as OFFBOARD_UDP_PORT
 
 PX4_RUNS_DIR = "px4-runs"
-SIMULATOR_TCP_PORT = 4560  # PX4: 4560 + instance (px4-rc.mavlinksim); as px4_bridge's
-OFFBOARD_UDP_PORT = 14540  # PX4's onboard link: 14540 + instance; as px4_sitl's
+SIMULATOR_TCP_PORT = 4560  # PX4: 4560 + instance (px4-rc.mavlinksim), px4_bridge's constant
 #: PX4 SITL's other ports per instance (px4-rc.mavlink: GCS 18570 + N, 14580 + N; 14280 + N
 #: and 13030 + N for the other links; 14550 the GCS it sends to; 8888 uXRCE-DDS)
 PX4_OTHER_PORTS = (18570, 14580, 14280, 13030)
 PX4_FIXED_PORTS = (14550, 8888)
-MAX_INSTANCE = 9  # qr01.sim.px4_sitl.MAX_INSTANCE: 14540 + 10 would be the GCS port 14550
 STOP_WAIT_S = 30.0  # wall time the workers get to stop their PX4 after SIGTERM
 
 
