@@ -362,6 +362,12 @@ class Px4Setup:
     px4_bin: Path
     instances: tuple[int, ...]
 
+    def rows(
+        self, cfg: VehicleConfig, params: CampaignParams, indices: list[int], out: Path
+    ) -> Generator[Any, None, None]:
+        """:func:`px4_rows` of this setup (what ``run_campaign(px4=...)`` calls)."""
+        return px4_rows(cfg, params, indices, self, out)
+
 
 def _init_px4_worker(
     cfg: VehicleConfig, params: CampaignParams, driver_pid: int, setup: Px4Setup, out: Path

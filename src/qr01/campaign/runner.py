@@ -22,7 +22,7 @@ import uuid
 from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from qr01.campaign.scenarios import PX4, CampaignError, CampaignParams, campaign_scenario
 from qr01.campaign.stats import failure_reason
@@ -32,7 +32,22 @@ from qr01.sim.run import LandingOutcome, run_mission, sim_time_budget_s
 from qr01.world import Scenario
 
 if TYPE_CHECKING:
-    from qr01.campaign.px4 import Px4Setup
+    from pathlib import Path
+
+
+class Px4Executor(Protocol):
+    """Trials flown on PX4 SITL instances (:class:`qr01.campaign.px4.Px4Setup`; a protocol
+    so that this module does not import the PX4 one, which builds on it)."""
+
+    @property
+    def instances(self) -> tuple[int, ...]:
+        """The PX4 instance numbers, one trial on each at a time."""
+        ...
+
+    def rows(
+        self, cfg: VehicleConfig, params: CampaignParams, indices: list[int], out: Path
+    ) -> Generator[dict[str, Any] | TrialError, None, None]: ...
+
 
 IN_FLIGHT_PER_WORKER = 2  # keeps workers busy while bounding what an interrupt discards
 TIMEOUT_PER_SIM_BUDGET = 4.0  # wall s per simulated s of the budget: a quarter of real time
@@ -537,7 +552,7 @@ def run_campaign(
     workers: int | None = None,
     ray_address: str | None = None,
     ray_num_cpus: int | None = None,
-    px4: Px4Setup | None = None,
+    px4: Px4Executor | None = None,
     on_row: Callable[[dict[str, Any] | TrialError], None] | None = None,
 ) -> SessionInfo:
     """Run every trial of ``store`` not finished yet, appending each row as it finishes.
@@ -579,11 +594,9 @@ def run_campaign(
             + ("on PX4" if px4 is not None else "without --px4")
         )
     if px4 is not None:
-        from qr01.campaign.px4 import px4_rows
-
         n = len(px4.instances)
         executor = f"px4:{','.join(str(i) for i in px4.instances)}"
-        rows = px4_rows(cfg, params, todo, px4, store.out)
+        rows = px4.rows(cfg, params, todo, store.out)
     elif ray_address is not None:
         started_ray = ray_connect(check_ray_address(ray_address), ray_num_cpus)
         import ray
