@@ -2,7 +2,8 @@
 
     ip netns exec NS env PYTHONPATH=src .venv/bin/python bench/bench_dds_latency.py \\
         --px4-bin $QR01_PX4_BIN --xrce-agent-bin $QR01_XRCE_AGENT_BIN \\
-        --links mavlink,dds --repeat 2 [--planes 15:200] --out runs/bench_dds
+        --links mavlink,dds --repeat 2 [--planes 15:200] [--instance N --xrce-port P] \\
+        [--fly-python CMD] --out runs/bench_dds
 
 Each run is one ``qr01 sim px4`` (``--link mavlink`` or ``--link dds``, the thesis world unless
 ``--planes``) in a child process of this script, with three additions made in that child
@@ -29,6 +30,17 @@ times at which PX4's clock reached the arrival stamp and the next tick (both rep
 CPU: user + system seconds of each process (qr01, px4, MicroXRCEAgent), read from
 ``/proc/PID/stat`` every 0.2 s (the last reading before it exited), and the total from
 ``wait4`` of the child (everything it and its children used), per simulated second.
+
+``--fly-python CMD`` splits the QR01 side as on a vehicle: the child still runs ``qr01 sim
+px4`` here (MuJoCo, the lockstep bridge, PX4 and the agent), but its mission is ``qr01 fly
+--devices sim`` in a process of its own, started as ``CMD bench/bench_dds_latency.py
+--fly-child ...`` from the checkout's root once PX4 is ready (the by-hand path of
+docs/ros2.md). CMD is any Python with this checkout's qr01, for instance one that enters the
+arm64 root of ``scripts/pi-root.sh`` (``scripts/pi-dds.sh`` writes such a wrapper); the run
+folder must be the same path on both sides (bind-mounted). That ``fly`` records its own
+set-points (wall time on the same ``CLOCK_MONOTONIC``: a chroot under qemu-user shares the
+kernel's clock); its mission's clock is the wall clock, so only latencies "from the send"
+exist, and its CPU (``wait4`` of CMD) is reported as ``fly``.
 """
 
 from __future__ import annotations
@@ -36,6 +48,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
+import shutil
 import subprocess
 import sys
 import threading
@@ -62,11 +76,9 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 def child(argv: list[str], record: Path) -> int:
     """``qr01 sim px4 ARGV`` in this process, with the recordings of the module docstring."""
+    import qr01.sim.px4_run as px4_run
     import qr01.sim.px4_sitl as px4_sitl
     from qr01.cli.main import main
-    from qr01.hw.dds.link import DdsVehicle
-    from qr01.hw.frames import enu_to_ned
-    from qr01.hw.mavlink_link import MavlinkVehicle
     from qr01.sim.px4_bridge import Px4Bridge
 
     sent: list[tuple[float, ...]] = []
@@ -82,19 +94,7 @@ def child(argv: list[str], record: Path) -> int:
 
     px4_sitl.etc_overlay = etc_overlay  # type: ignore[assignment]
 
-    def recorded(cls: Any) -> None:
-        send = cls.send_setpoint
-
-        def send_setpoint(self: Any, sp: Any, time_s: float) -> None:
-            # as it goes on the wire (float32; NaN positions: that axis on velocity alone)
-            ned = np.concatenate([enu_to_ned(sp.position_m), enu_to_ned(sp.velocity_mps)])
-            sent.append((time.monotonic(), float(time_s), *map(float, ned.astype(np.float32))))
-            send(self, sp, time_s)
-
-        cls.send_setpoint = send_setpoint
-
-    recorded(DdsVehicle)
-    recorded(MavlinkVehicle)
+    record_setpoints(sent)
     step = Px4Bridge.step_once
 
     def step_once(self: Any) -> Any:
@@ -104,6 +104,12 @@ def child(argv: list[str], record: Path) -> int:
         return step(self)
 
     Px4Bridge.step_once = step_once  # type: ignore[method-assign]
+    fly_python = os.environ.get("QR01_BENCH_FLY_PYTHON")
+    fly_cpu: list[float] = []
+    if fly_python:
+        px4_run.MissionThread = external_mission(  # type: ignore[misc]
+            shlex.split(fly_python), record.with_suffix(".fly.npz"), fly_cpu
+        )
     status = main(["sim", "px4", *argv])
     sim_t0 = bridges[0]._sim_t0 if bridges else None
     np.savez(
@@ -112,8 +118,99 @@ def child(argv: list[str], record: Path) -> int:
         ticks=np.asarray(ticks, dtype=float).reshape(-1, 2),
         sim_t0=np.asarray([np.nan if sim_t0 is None else sim_t0]),
         period_us=np.asarray([bridges[0].period_us if bridges else np.nan]),
+        fly_cpu_s=np.asarray(fly_cpu[:1] or [np.nan]),
     )
     return status
+
+
+def record_setpoints(sent: list[tuple[float, ...]]) -> None:
+    """Record every ``send_setpoint`` of both links into ``sent`` (module docstring)."""
+    from qr01.hw.dds.link import DdsVehicle
+    from qr01.hw.frames import enu_to_ned
+    from qr01.hw.mavlink_link import MavlinkVehicle
+
+    for cls in (DdsVehicle, MavlinkVehicle):
+        send = cls.send_setpoint
+
+        def send_setpoint(self: Any, sp: Any, time_s: float, send: Any = send) -> None:
+            # as it goes on the wire (float32; NaN positions: that axis on velocity alone)
+            ned = np.concatenate([enu_to_ned(sp.position_m), enu_to_ned(sp.velocity_mps)])
+            sent.append((time.monotonic(), float(time_s), *map(float, ned.astype(np.float32))))
+            send(self, sp, time_s)
+
+        cls.send_setpoint = send_setpoint  # type: ignore[method-assign]
+
+
+def fly_child(argv: list[str], record: Path) -> int:
+    """``qr01 fly ARGV`` in this process, its set-points recorded into ``record``."""
+    from qr01.cli.main import main
+
+    sent: list[tuple[float, ...]] = []
+    record_setpoints(sent)
+    try:
+        return main(["fly", *argv])
+    finally:
+        np.savez(record, sent=np.asarray(sent, dtype=float).reshape(-1, 8))
+
+
+def external_mission(python: list[str], record: Path, cpu: list[float]) -> Any:
+    """A stand-in for ``qr01.sim.px4_run.MissionThread`` that runs the mission as ``qr01
+    fly --devices sim`` under ``python`` (module docstring); ``cpu`` gets its CPU seconds."""
+    from qr01.sim.px4_run import MissionThread
+
+    class ExternalMission(MissionThread):  # type: ignore[misc]
+        def run(self) -> None:
+            deadline = time.monotonic() + self.ready_timeout_s
+            while not self.ready() and time.monotonic() < deadline:
+                if self.cancel.wait(0.1):
+                    return
+            self.waited_ready = self.ready()
+            key = self.out.parent / "devices.key"  # where the other root can read it
+            shutil.copy2(self.devices_key.path, key)
+            argv = ["--devices", "sim", "--devices-port", str(self.devices_port)]
+            argv += ["--devices-key", str(key), "--out", str(self.out), "--no-plots"]
+            argv += ["--seed", str(self.seed), "--max-time-s", str(self.max_time_s)]
+            planes = os.environ.get("QR01_BENCH_FLY_PLANES")  # the parent's --planes
+            argv += ["--planes", planes] if planes else []  # else both fly the thesis world
+            if self.dds_domain is not None:
+                argv += ["--link", "dds", "--dds-domain", str(self.dds_domain)]
+                argv += ["--dds-namespace", self.dds_namespace] if self.dds_namespace else []
+            else:
+                argv += ["--connect", self.url]
+            cmd = [*python, "bench/bench_dds_latency.py", "--fly-child", str(record), "--"]
+            with (self.out.parent / "fly.console").open("w") as log:
+                proc = subprocess.Popen(
+                    cmd + argv, cwd=Path(__file__).resolve().parent.parent, stdout=log,
+                    stderr=subprocess.STDOUT,
+                )  # fmt: skip
+                while True:  # wait4, not poll: the CPU of fly and its children
+                    pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+                    if pid:
+                        break
+                    if self.cancel.wait(0.5):
+                        proc.terminate()
+                proc.returncode = os.waitstatus_to_exitcode(status)
+            cpu.append(usage.ru_utime + usage.ru_stime)
+            summary = self.out / "summary.json"
+            if summary.is_file():
+                self.result = _Written(json.loads(summary.read_text()))
+            else:
+                self.error = f"qr01 fly exited {proc.returncode} without a summary"
+
+        def write(self, plots: bool = True) -> list[Path]:
+            return []  # qr01 fly wrote its own run folder
+
+    return ExternalMission
+
+
+class _Written:
+    """A mission result already written to its run folder: only its summary."""
+
+    def __init__(self, summary: dict[str, Any]) -> None:
+        self._summary = summary
+
+    def summary(self) -> dict[str, Any]:
+        return self._summary
 
 
 # ------------------------------------------------------------------------------ parent
@@ -150,10 +247,18 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
         argv += ["--xrce-agent-bin", args.xrce_agent_bin, "--dds-domain", str(args.dds_domain)]
     if args.planes:
         argv += ["--planes", args.planes]
+    if args.instance is not None:
+        argv += ["--instance", str(args.instance)]
+    if link == "dds" and args.xrce_port is not None:
+        argv += ["--xrce-port", str(args.xrce_port)]
     record = out.with_suffix(".npz")
     cmd = [sys.executable, __file__, "--child", str(record), "--", *argv]
+    env = dict(os.environ)
+    if args.fly_python:
+        env["QR01_BENCH_FLY_PYTHON"] = args.fly_python
+        env["QR01_BENCH_FLY_PLANES"] = args.planes or ""
     with (out.parent / f"{out.name}.stderr").open("w") as err:
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
         last: dict[int, tuple[str, float]] = {}
         stop = threading.Event()
 
@@ -176,6 +281,10 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
         per[name] = per.get(name, 0.0) + cpu
     sim_s = float(summary["sim_time_s"])
     total = usage.ru_utime + usage.ru_stime
+    if args.fly_python:  # the fly process by its own wait4; the rest of python is sim px4's
+        per = {k: v for k, v in per.items() if k in ("px4", "agent")}
+        per["fly"] = float(np.load(record)["fly_cpu_s"][0])
+        per["sim"] = total - sum(per.values())
     return {
         "link": link,
         "exit": proc.returncode,
@@ -186,6 +295,8 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
         "cpu_total_s": total,
         "cpu_per_sim_s": total / sim_s,
         "cpu_by_process_s": per,
+        "cpu_by_process_per_sim_s": {k: v / sim_s for k, v in per.items()},
+        "fly_python": args.fly_python,
         "latency": latencies(out / "px4.ulg", record, summary["fly"]["t0_sim"]),
     }
 
@@ -193,13 +304,17 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
 # ------------------------------------------------------------------------------ analysis
 
 
-def latencies(ulg: Path, record: Path, t0_sim: float) -> dict[str, Any]:
+def latencies(ulg: Path, record: Path, t0_sim: float | None) -> dict[str, Any]:
     """Set-point latencies (module docstring) from the run's ULog and the recording;
-    ``t0_sim`` is the simulated time at which the mission's clock started (s)."""
+    ``t0_sim`` is the simulated time at which the mission's clock started (s), None when
+    the mission ran on the wall clock (``--fly-python``: its set-points in a record of
+    their own)."""
     from pyulog import ULog
 
     rec = np.load(record)
-    sent, ticks, period_us = rec["sent"], rec["ticks"], float(rec["period_us"][0])
+    ticks, period_us = rec["ticks"], float(rec["period_us"][0])
+    fly_record = record.with_suffix(".fly.npz")
+    sent = np.load(fly_record)["sent"] if fly_record.is_file() else rec["sent"]
     log = ULog(str(ulg), ["trajectory_setpoint", "vehicle_status"])
     data = {d.name: d.data for d in log.data_list}
     tsp, st = data["trajectory_setpoint"], data["vehicle_status"]
@@ -225,7 +340,7 @@ def latencies(ulg: Path, record: Path, t0_sim: float) -> dict[str, Any]:
 
     # the mission's clock is the simulation's time since t0_sim: PX4's clock at a tick is
     # that plus t0_sim minus the bridge's start (a cross-check of the tick record's mapping)
-    sim_t0 = float(rec["sim_t0"][0]) - t0_sim
+    sim_t0 = None if t0_sim is None else float(rec["sim_t0"][0]) - t0_sim
     sim_us, via_mission_us, wall_lo, wall_hi, lost = [], [], [], [], 0
     fresh = 0
     prev: np.ndarray | None = None
@@ -246,7 +361,8 @@ def latencies(ulg: Path, record: Path, t0_sim: float) -> dict[str, Any]:
             continue
         ts = int(arr_t[j0 + hit[0]])
         sim_us.append(ts - now)
-        via_mission_us.append(ts - round((t_mission - sim_t0) * 1e6))
+        if sim_t0 is not None:
+            via_mission_us.append(ts - round((t_mission - sim_t0) * 1e6))
         wall_lo.append(max(0.0, wall_at(ts) - wall))
         wall_hi.append(wall_at(ts + int(period_us)) - wall)
 
@@ -270,6 +386,9 @@ def latencies(ulg: Path, record: Path, t0_sim: float) -> dict[str, Any]:
 
 
 def main() -> int:
+    if "--fly-child" in sys.argv:
+        i = sys.argv.index("--fly-child")
+        return fly_child(sys.argv[sys.argv.index("--") + 1 :], Path(sys.argv[i + 1]))
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
         return child(sys.argv[sys.argv.index("--") + 1 :], Path(sys.argv[i + 1]))
@@ -277,10 +396,17 @@ def main() -> int:
     ap.add_argument("--px4-bin", required=True)
     ap.add_argument("--xrce-agent-bin", default=os.environ.get("QR01_XRCE_AGENT_BIN"))
     ap.add_argument("--dds-domain", type=int, default=25)
+    ap.add_argument("--instance", type=int, default=None, help="PX4's instance (sim px4's)")
+    ap.add_argument("--xrce-port", type=int, default=None, help="the agent's UDP port")
     ap.add_argument("--links", default="mavlink,dds")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--planes", default=None, help="as qr01 sim px4 --planes (default thesis)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_dds"))
+    ap.add_argument(
+        "--fly-python",
+        default=None,
+        help="run the mission as qr01 fly under this Python command (module docstring)",
+    )
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -65,6 +65,15 @@ def files(tmp_path):
         (["fly", "--link", "dds", "--dds-domain", "233", "--devices", "sim"], "[0, 232]"),
         (["fly", "--dds-domain", "3", "--devices", "sim"], "--dds-domain needs --link dds"),
         (["fly", "--link", "dds", "--plane-fixes", "--devices", "sim"], "--plane-fixes needs"),
+        (
+            ["fly", "--link", "dds", "--dds-namespace", "px4-6", "--devices", "sim"],
+            "--dds-namespace",
+        ),
+        (["fly", "--dds-namespace", "px4_6", "--devices", "sim"], "--dds-namespace needs --link"),
+        (
+            ["sim", "px4", "--bridge-only", "--dds-namespace", "px4_6"],
+            "--dds-namespace needs --link dds",
+        ),
         (["sim", "serve", "--max-time-s", "nan"], "--max-time-s"),
         (["campaign", "--trials", "2", "--seed", "-1", "--out", "{file}x"], "--seed"),
         (["campaign", "--trials", "2", "--out", "{file}"], "is a file"),  # a traceback before

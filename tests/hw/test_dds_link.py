@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from qr01.hw.dds import px4_msgs as px
-from qr01.hw.dds.link import COMPANION_COMPID, COMPANION_SYSID, Bus, DdsVehicle
+from qr01.hw.dds.link import COMPANION_COMPID, COMPANION_SYSID, Bus, DdsLinkError, DdsVehicle
 from qr01.ports import PositionSetpoint
 
 pytestmark = pytest.mark.dds
@@ -43,8 +43,8 @@ def _now_us() -> int:
 class StandInPx4:
     """PX4's side of the bus, as its uxrce_dds_client shows it."""
 
-    def __init__(self, domain: int):
-        self.bus = Bus(domain, multicast=False)
+    def __init__(self, domain: int, namespace: str = ""):
+        self.bus = Bus(domain, multicast=False, namespace=namespace)
         self.w = {k: self.bus.writer(k) for k in px.TOPIC if "/out/" in px.TOPIC[k]}
         self.r = {k: self.bus.reader(k) for k in px.TOPIC if "/in/" in px.TOPIC[k]}
         self.status = px.VehicleStatus(
@@ -235,3 +235,25 @@ def test_a_mode_change_by_someone_else_is_news(pair: tuple[StandInPx4, DdsVehicl
     peer.status.nav_state = peer.status.nav_state_user_intention = LOITER
     assert _until(lambda: not link.offboard, 5.0)  # once a status period younger than the ack
     assert link.mode == "AUTO_LOITER"
+
+
+def test_px4_under_a_namespace_is_reached_only_there() -> None:
+    """PX4 SITL instance 6 names its topics rt/px4_6/fmu/...: a link on that namespace flies
+    it, a link without one (what DdsVehicle was before) hears nothing of it."""
+    domain = random.randint(100, 200)
+    peer = StandInPx4(domain, namespace="px4_6")
+    plain = DdsVehicle(domain, multicast=False, heartbeat_timeout_s=1.0)
+    spaced = DdsVehicle(domain, multicast=False, heartbeat_timeout_s=1.0, namespace="px4_6")
+    try:
+        spaced.wait_for_autopilot(30.0)
+        assert spaced.arm() and peer.commands[-1].command == 400
+        odom = spaced.odometry()
+        assert odom is not None
+        np.testing.assert_allclose(odom.position_m, [2.0, 1.0, 3.0])
+        with pytest.raises(DdsLinkError):
+            plain.wait_for_autopilot(3.0)  # spaced heard PX4 within this long already
+        assert plain.odometry() is None and not plain.samples
+    finally:
+        plain.close()
+        spaced.close()
+        peer.close()

@@ -93,6 +93,17 @@ def dds_domain(text: str) -> int:
     return v
 
 
+def dds_namespace(text: str) -> str:
+    """The namespace of PX4's uXRCE-DDS topics (its client's ``-n``): ROS 2 name tokens
+    joined by ``/``, or "" for none."""
+    from qr01.hw.dds.link import check_namespace
+
+    try:
+        return check_namespace(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def seconds(text: str) -> float:
     """A duration: a finite number of seconds > 0."""
     try:

@@ -14,6 +14,7 @@ from qr01.cli.common import (
     add_planes_flags,
     console,
     dds_domain,
+    dds_namespace,
     error,
     finish_run,
     folder,
@@ -55,6 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=dds_domain,
         default=None,
         help="dds: DDS domain id, as PX4's UXRCE_DDS_DOM_ID / ROS_DOMAIN_ID (default 0)",
+    )
+    parser.add_argument(
+        "--dds-namespace",
+        type=dds_namespace,
+        default=None,
+        help="dds: namespace of PX4's topics, as its client's -n (default none, as PX4 on a "
+        "flight controller and SITL instance 0; SITL instance N > 0: px4_N)",
     )
     parser.add_argument(
         "--devices",
@@ -175,8 +183,13 @@ def _check_link_flags(args: argparse.Namespace) -> None:
     ValueError
         Naming the flag that does not go with the chosen link.
     """
-    if args.link == "mavlink" and args.dds_domain is not None:
-        raise ValueError("--dds-domain needs --link dds")
+    if args.link == "mavlink":
+        for flag, value in (
+            ("--dds-domain", args.dds_domain),
+            ("--dds-namespace", args.dds_namespace),
+        ):
+            if value is not None:
+                raise ValueError(f"{flag} needs --link dds")
     if args.link == "dds":
         for flag, value in (
             ("--signing-key", args.signing_key),
@@ -195,7 +208,7 @@ def open_link(args: argparse.Namespace, cfg: VehicleConfig, key: bytes | None) -
         from qr01.hw.dds.link import DEFAULT_DOMAIN, DdsVehicle
 
         domain = DEFAULT_DOMAIN if args.dds_domain is None else args.dds_domain
-        return DdsVehicle(domain, telemetry_timeout_s=timeout)
+        return DdsVehicle(domain, telemetry_timeout_s=timeout, namespace=args.dds_namespace or "")
     from qr01.hw.mavlink_link import MavlinkVehicle
     from qr01.hw.signing import TimestampFile
 

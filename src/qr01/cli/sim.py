@@ -23,6 +23,7 @@ from qr01.cli.common import (
     EXIT_OK,
     console,
     dds_domain,
+    dds_namespace,
     dump_json,
     error,
     folder,
@@ -50,6 +51,7 @@ ONLY_FOR = {
     "--xrce-agent-bin": ("xrce_agent_bin", "px4"),
     "--dds-domain": ("dds_domain", "px4"),
     "--xrce-port": ("xrce_port", "px4"),
+    "--dds-namespace": ("dds_namespace", "px4"),
     "--signing-key": ("signing_key", ("serve", "px4")),
     "--localization": ("localization", ("px4", "airframe")),
     "--id": ("id", "airframe"),
@@ -153,6 +155,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=port,
         default=None,
         help="px4 --link dds: UDP port of the agent (default 8888)",
+    )
+    parser.add_argument(
+        "--dds-namespace",
+        type=dds_namespace,
+        default=None,
+        help="px4 --link dds: namespace of PX4's topics (default PX4 SITL's own: none for "
+        "instance 0, px4_N for instance N)",
     )
     parser.add_argument(
         "--localization",
@@ -345,6 +354,7 @@ def _dds_setup(args: argparse.Namespace) -> Any:
     """
     extra = {"--xrce-agent-bin": args.xrce_agent_bin, "--dds-domain": args.dds_domain}
     extra["--xrce-port"] = args.xrce_port
+    extra["--dds-namespace"] = args.dds_namespace
     if args.link != "dds":
         given = [flag for flag, v in extra.items() if v is not None]
         if given:
@@ -356,6 +366,7 @@ def _dds_setup(args: argparse.Namespace) -> Any:
         resolve_agent_bin(args.xrce_agent_bin),
         0 if args.dds_domain is None else args.dds_domain,
         XRCE_PORT if args.xrce_port is None else args.xrce_port,
+        args.dds_namespace,
     )
 
 

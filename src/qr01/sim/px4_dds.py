@@ -41,19 +41,32 @@ class DdsSetup:
         DDS domain (PX4's UXRCE_DDS_DOM_ID, ROS_DOMAIN_ID), 0..232.
     port : int
         UDP port the agent listens on and PX4's client sends to.
+    namespace : str, optional
+        The topics' namespace (PX4's client ``-n``); None: what PX4 SITL's rcS gives the
+        instance (:func:`~qr01.hw.dds.link.sitl_namespace`: none for 0, ``px4_N`` else).
     """
 
     agent_bin: Path
     domain_id: int = 0
     port: int = XRCE_PORT
+    namespace: str | None = None
 
-    def px4_env(self) -> dict[str, str]:
-        """What PX4's rcS reads to start its client on this domain and port, without the
-        ``px4_N`` topic namespace it adds for instances > 0 (the domain keeps runs apart)."""
+    def namespace_of(self, instance: int) -> str:
+        """The namespace PX4's client on ``instance`` uses in this session."""
+        from qr01.hw.dds.link import check_namespace, sitl_namespace
+
+        if self.namespace is None:
+            return sitl_namespace(instance)
+        return check_namespace(self.namespace)
+
+    def px4_env(self, instance: int) -> dict[str, str]:
+        """What PX4's rcS reads to start its client on this domain, port and namespace
+        (``PX4_UXRCE_DDS_NS`` always set, so that the namespace is the one QR01 reads
+        whatever the caller's environment holds)."""
         return {
             "ROS_DOMAIN_ID": str(self.domain_id),
             "PX4_UXRCE_DDS_PORT": str(self.port),
-            "PX4_UXRCE_DDS_NS": "",
+            "PX4_UXRCE_DDS_NS": self.namespace_of(instance),
         }
 
 

@@ -122,6 +122,8 @@ class MissionThread(threading.Thread):
     dds_domain : int, optional
         Fly over uXRCE-DDS (:class:`~qr01.hw.dds.link.DdsVehicle` on this domain) instead
         of MAVLink on ``url``.
+    dds_namespace : str
+        The namespace of PX4's topics on that domain ("" for none).
     """
 
     def __init__(
@@ -142,9 +144,10 @@ class MissionThread(threading.Thread):
         devices_key: Any | None = None,
         sim_clock: Callable[[], float] | None = None,
         dds_domain: int | None = None,
+        dds_namespace: str = "",
     ):
         super().__init__(name="qr01-fly", daemon=True)
-        self.dds_domain = dds_domain
+        self.dds_domain, self.dds_namespace = dds_domain, dds_namespace
         self.signing_key, self.plane_fixes = signing_key, plane_fixes
         self.devices_key = devices_key
         self.cfg, self.planes, self.seed = cfg, tuple(planes), seed
@@ -194,7 +197,9 @@ class MissionThread(threading.Thread):
         if self.dds_domain is not None:
             from qr01.hw.dds.link import DdsVehicle
 
-            link = DdsVehicle(self.dds_domain, telemetry_timeout_s=timeout)
+            link = DdsVehicle(
+                self.dds_domain, telemetry_timeout_s=timeout, namespace=self.dds_namespace
+            )
         else:
             link = MavlinkVehicle(
                 self.url,
@@ -413,7 +418,7 @@ def _run_claimed(
             instance=instance,
             localization=localization,
             signing_key=signing_key,
-            base_env=None if dds is None else {**os.environ, **dds.px4_env()},
+            base_env=None if dds is None else {**os.environ, **dds.px4_env(instance)},
         )
         if px4_bin is not None
         else None
@@ -447,7 +452,7 @@ def _run_claimed(
             agent = start_agent(dds, out / "xrce_agent.log")
             log(
                 f"XRCE-DDS agent started (pid {agent.pid}) on udp {dds.port}, "
-                f"domain {dds.domain_id}"
+                f"domain {dds.domain_id}, namespace {dds.namespace_of(instance) or '(none)'}"
             )
         if launch is not None:
             proc = start_px4(launch)
@@ -475,6 +480,7 @@ def _run_claimed(
                     devices_key=bridge.devices.session_key,
                     sim_clock=lambda: bridge.sim.time_s,
                     dds_domain=None if dds is None else dds.domain_id,
+                    dds_namespace="" if dds is None else dds.namespace_of(instance),
                 )
                 mission.start()
             ended = _lockstep(bridge, proc, mission, stop, budget, log)
@@ -511,6 +517,7 @@ def _run_claimed(
             "agent": str(dds.agent_bin),
             "domain_id": dds.domain_id,
             "port": dds.port,
+            "namespace": dds.namespace_of(instance),
             "agent_exit": agent_exit,
         }
     if mission is not None:

@@ -21,6 +21,7 @@ ack would have said). Timestamps arrive on the agent's clock (PX4 time-syncs to 
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from collections import Counter
@@ -49,6 +50,9 @@ CMD_DO_SET_MODE = 176
 CMD_ARM_DISARM = 400
 #: PX4's commander publishes vehicle_status at least this often (us of its clock)
 STATUS_PERIOD_US = 500_000
+#: PX4 SITL's rcS starts the client of instance N > 0 with ``-n px4_N``
+SITL_NAMESPACE_PREFIX = "px4_"
+_NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 class DdsLinkError(RuntimeError):
@@ -78,6 +82,40 @@ def cyclone_config(multicast: bool) -> str:
             "</Peers><MaxAutoParticipantIndex>30</MaxAutoParticipantIndex></Discovery>"
         )
     return f"<CycloneDDS><Domain><General>{general}</General>{discovery}</Domain></CycloneDDS>"
+
+
+def sitl_namespace(instance: int) -> str:
+    """The namespace PX4 SITL's ``rcS`` gives its uXRCE-DDS client on ``instance`` when
+    ``PX4_UXRCE_DDS_NS`` is not set: none for instance 0, ``px4_N`` for N > 0 (PX4 on a
+    flight controller has none unless UXRCE_DDS_NS_IDX is set, then ``uav_N``)."""
+    if not 0 <= instance <= 9999:
+        raise ValueError(f"PX4 instance must be in [0, 9999], got {instance}")
+    return f"{SITL_NAMESPACE_PREFIX}{instance}" if instance else ""
+
+
+def check_namespace(namespace: str) -> str:
+    """``namespace`` as PX4's client takes it (``-n``): ROS 2 name tokens (a letter or ``_``,
+    then letters, digits, ``_``) joined by ``/``, without a leading or trailing ``/``; ""
+    for none.
+
+    Raises
+    ------
+    ValueError
+        For any other text, naming it.
+    """
+    ns = namespace.strip("/")
+    if ns and not all(_NAME_TOKEN.fullmatch(t) for t in ns.split("/")):
+        raise ValueError(
+            f"dds namespace must be ROS 2 name tokens (letter or _, then letters, digits, _) "
+            f"joined by '/', got {namespace!r}"
+        )
+    return ns
+
+
+def topic_name(topic: str, namespace: str = "") -> str:
+    """The DDS name of a PX4 topic (``rt/fmu/out/...``, :data:`px4_msgs.TOPIC`) under
+    ``namespace``: ``rt/NS/fmu/out/...``, PX4's ``generate_topic_name``."""
+    return f"rt/{namespace}/{topic.removeprefix('rt/')}" if namespace else topic
 
 
 def _nav_state_names() -> dict[int, str]:
@@ -110,11 +148,16 @@ class Bus:
         DDS domain (ROS_DOMAIN_ID), 0..232.
     multicast : bool
         See :func:`cyclone_config`.
+    namespace : str
+        PX4 client's namespace (:func:`check_namespace`); "" for none.
     """
 
-    def __init__(self, domain_id: int = DEFAULT_DOMAIN, *, multicast: bool = True):
+    def __init__(
+        self, domain_id: int = DEFAULT_DOMAIN, *, multicast: bool = True, namespace: str = ""
+    ):
         if not 0 <= domain_id <= 232:
             raise ValueError(f"dds domain id must be in [0, 232], got {domain_id}")
+        self.namespace = check_namespace(namespace)
         from cyclonedds.core import Policy, Qos
         from cyclonedds.domain import Domain, DomainParticipant
 
@@ -143,11 +186,13 @@ class Bus:
         self._topics: dict[Any, Any] = {}
 
     def topic(self, kind: Any) -> Any:
-        """The DDS topic of a generated px4_msgs class (named by :data:`px4_msgs.TOPIC`)."""
+        """The DDS topic of a generated px4_msgs class (named by :data:`px4_msgs.TOPIC`,
+        under the namespace)."""
         from cyclonedds.topic import Topic
 
         if kind not in self._topics:
-            self._topics[kind] = Topic(self.participant, self.px.TOPIC[kind], kind)
+            name = topic_name(self.px.TOPIC[kind], self.namespace)
+            self._topics[kind] = Topic(self.participant, name, kind)
         return self._topics[kind]
 
     def reader(self, kind: Any) -> Any:
@@ -188,6 +233,9 @@ class DdsVehicle(LinkLossLatch):
     multicast : bool
         Discovery on ``lo`` by multicast (the agent's Fast DDS needs it), see
         :func:`cyclone_config`.
+    namespace : str
+        The namespace of PX4's client (its ``-n``; :func:`sitl_namespace` for SITL's
+        instances); "" for none.
     """
 
     def __init__(
@@ -198,13 +246,15 @@ class DdsVehicle(LinkLossLatch):
         heartbeat_timeout_s: float = 3.0,
         telemetry_timeout_s: float = 0.5,
         multicast: bool = True,
+        namespace: str = "",
     ):
         if stream_hz < 10.0:
             raise ValueError(f"stream_hz must be >= 10 (PX4 offboard rule), got {stream_hz}")
-        self.bus = Bus(domain_id, multicast=multicast)
+        self.bus = Bus(domain_id, multicast=multicast, namespace=namespace)
         px = self.bus.px
         self._px = px
-        self.url = f"dds domain {domain_id}"
+        ns = self.bus.namespace
+        self.url = f"dds domain {domain_id}" + (f", namespace {ns}" if ns else "")
         self.stream_hz = stream_hz
         self.heartbeat_timeout_s, self.telemetry_timeout_s = (
             heartbeat_timeout_s,
@@ -339,6 +389,7 @@ class DdsVehicle(LinkLossLatch):
         return {
             "transport": "uxrce-dds",
             "domain_id": self.bus.domain_id,
+            "namespace": self.bus.namespace,
             "received": dict(self.samples),
             "setpoints_sent": self.sent_setpoints,
             "commands_resent": self.resent,
