@@ -36,11 +36,13 @@ px4`` here (MuJoCo, the lockstep bridge, PX4 and the agent), but its mission is 
 --devices sim`` in a process of its own, started as ``CMD bench/bench_dds_latency.py
 --fly-child ...`` from the checkout's root once PX4 is ready (the by-hand path of
 docs/ros2.md). CMD is any Python with this checkout's qr01, for instance one that enters the
-arm64 root of ``scripts/pi-root.sh`` (``scripts/pi-dds.sh`` writes such a wrapper); the run
-folder must be the same path on both sides (bind-mounted). That ``fly`` records its own
-set-points (wall time on the same ``CLOCK_MONOTONIC``: a chroot under qemu-user shares the
-kernel's clock); its mission's clock is the wall clock, so only latencies "from the send"
-exist, and its CPU (``wait4`` of CMD) is reported as ``fly``.
+arm64 root of ``scripts/pi-root.sh`` with ``[dds]`` built by ``scripts/pi-dds.sh`` (the
+wrapper is in docs/ros2.md); the run folder must be the same path on both sides
+(bind-mounted). That ``fly`` records its own set-points (wall time on the same
+``CLOCK_MONOTONIC``: a chroot under qemu-user shares the kernel's clock); its mission's clock
+is the wall clock, so only latencies "from the send" exist, and its CPU (``wait4`` of CMD)
+is reported as ``fly``. It gets the link-loss limits of the in-process mission in lockstep
+(``--config`` with ``[mission]``'s two timeouts).
 """
 
 from __future__ import annotations
@@ -157,6 +159,7 @@ def external_mission(python: list[str], record: Path, cpu: list[float]) -> Any:
     """A stand-in for ``qr01.sim.px4_run.MissionThread`` that runs the mission as ``qr01
     fly --devices sim`` under ``python`` (module docstring); ``cpu`` gets its CPU seconds."""
     from qr01.sim.px4_run import MissionThread
+    from qr01.sim.px4_sitl import LOCKSTEP_HEARTBEAT_TIMEOUT_S
 
     class ExternalMission(MissionThread):  # type: ignore[misc]
         def run(self) -> None:
@@ -167,7 +170,21 @@ def external_mission(python: list[str], record: Path, cpu: list[float]) -> Any:
             self.waited_ready = self.ready()
             key = self.out.parent / "devices.key"  # where the other root can read it
             shutil.copy2(self.devices_key.path, key)
-            argv = ["--devices", "sim", "--devices-port", str(self.devices_port)]
+            # the link-loss limits the in-process mission has in lockstep (a loaded machine
+            # slows PX4's 1 Hz heartbeat with the whole simulation); the rest as packaged
+            cfg = self.out.parent / "fly-lockstep.toml"
+            cfg.write_text(
+                f"[mission]\nheartbeat_timeout_s = {LOCKSTEP_HEARTBEAT_TIMEOUT_S}\n"
+                f"link_loss_timeout_s = {max(3.0, self.cfg.mission.link_loss_timeout_s)}\n"
+            )
+            argv = [
+                "--config",
+                str(cfg),
+                "--devices",
+                "sim",
+                "--devices-port",
+                str(self.devices_port),
+            ]
             argv += ["--devices-key", str(key), "--out", str(self.out), "--no-plots"]
             argv += ["--seed", str(self.seed), "--max-time-s", str(self.max_time_s)]
             planes = os.environ.get("QR01_BENCH_FLY_PLANES")  # the parent's --planes
