@@ -40,9 +40,10 @@ arm64 root of ``scripts/pi-root.sh`` with ``[dds]`` built by ``scripts/pi-dds.sh
 wrapper is in docs/ros2.md); the run folder must be the same path on both sides
 (bind-mounted). That ``fly`` records its own set-points (wall time on the same
 ``CLOCK_MONOTONIC``: a chroot under qemu-user shares the kernel's clock); its mission's clock
-is the wall clock, so only latencies "from the send" exist, and its CPU (``wait4`` of CMD)
-is reported as ``fly``. It gets the link-loss limits of the in-process mission in lockstep
-(``--config`` with ``[mission]``'s two timeouts).
+is the wall clock, so only latencies "from the send" exist, and its CPU (``wait4`` of CMD:
+start, imports and flight) is reported as ``fly``, also per second of its flight (the wall
+time of its ``summary.json``). It gets the link-loss limits of the in-process mission in
+lockstep (``--config`` with ``[mission]``'s two timeouts).
 """
 
 from __future__ import annotations
@@ -302,6 +303,8 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
         per = {k: v for k, v in per.items() if k in ("px4", "agent")}
         per["fly"] = float(np.load(record)["fly_cpu_s"][0])
         per["sim"] = total - sum(per.values())
+        flown = json.loads((out / "fly" / "summary.json").read_text())["wall_time_s"]
+        fly_rate = {"fly_wall_s": flown, "fly_cpu_per_wall_s": per["fly"] / flown}
     return {
         "link": link,
         "exit": proc.returncode,
@@ -314,6 +317,7 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
         "cpu_by_process_s": per,
         "cpu_by_process_per_sim_s": {k: v / sim_s for k, v in per.items()},
         "fly_python": args.fly_python,
+        **(fly_rate if args.fly_python else {}),
         "latency": latencies(out / "px4.ulg", record, summary["fly"]["t0_sim"]),
     }
 

@@ -65,6 +65,9 @@ echo "pi-dds: configure_s=$(( $(date +%s) - t0 ))"
 t0=$(date +%s)
 cmake --build "$build" -j "$jobs" >"$build.build.log"
 cmake --install "$build" >"$build.install.log"
+# the binding's setup.py takes a prefix only if it has a bin/, which holds nothing without
+# the IDL compiler and ddsperf
+mkdir -p "$prefix/bin"
 echo "pi-dds: build_s=$(( $(date +%s) - t0 ))"
 
 # the binding's sdist compiled against that library (its _clayer extension); the lock pins
