@@ -150,6 +150,14 @@ def fly_child(argv: list[str], record: Path) -> int:
 
     sent: list[tuple[float, ...]] = []
     record_setpoints(sent)
+    if os.environ.get("QR01_BENCH_DDS_UNICAST") == "1":
+        # qemu-user refuses Cyclone's IP_MULTICAST_IF ("Unsupported"), so under emulation the
+        # participant discovers by unicast to 127.0.0.1 (RTPS's port rule, which the agent's
+        # Fast DDS listens on too); a real Pi needs no such thing
+        import qr01.hw.dds.link as link
+
+        config = link.cyclone_config
+        link.cyclone_config = lambda multicast: config(False)  # type: ignore[assignment]
     try:
         return main(["fly", *argv])
     finally:
@@ -303,8 +311,12 @@ def run_one(args: argparse.Namespace, link: str, out: Path) -> dict[str, Any]:
         per = {k: v for k, v in per.items() if k in ("px4", "agent")}
         per["fly"] = float(np.load(record)["fly_cpu_s"][0])
         per["sim"] = total - sum(per.values())
-        flown = json.loads((out / "fly" / "summary.json").read_text())["wall_time_s"]
-        fly_rate = {"fly_wall_s": flown, "fly_cpu_per_wall_s": per["fly"] / flown}
+        fly_summary = out / "fly" / "summary.json"  # none when fly could not start
+        flown = json.loads(fly_summary.read_text())["wall_time_s"] if fly_summary.is_file() else 0
+        fly_rate = {
+            "fly_wall_s": flown,
+            "fly_cpu_per_wall_s": per["fly"] / flown if flown else None,
+        }
     return {
         "link": link,
         "exit": proc.returncode,
