@@ -247,9 +247,11 @@ def test_gps_mode_lands(cfg):
 
 
 def test_geodetic_round_trip():
+    from qr01.sim.sensors import geodetic_to_enu
+
     lat0, lon0, alt0 = 47.397742, 8.545594, 488.0
     for enu in ((0.0, 0.0, 0.0), (12.5, -7.25, 3.0), (-300.0, 450.0, -2.0)):
-        got = nav.geodetic_to_enu(*enu_to_geodetic(enu, lat0, lon0, alt0), lat0, lon0, alt0)
+        got = geodetic_to_enu(*enu_to_geodetic(enu, lat0, lon0, alt0), lat0, lon0, alt0)
         np.testing.assert_allclose(got, enu, atol=1e-6)
 
 

@@ -1,4 +1,5 @@
-"""Sensor models of the PX4 bridge against independent computations, seeded."""
+"""Sensor models of every loop (world ENU / body FLU) against independent computations,
+seeded; the suite that runs them at PX4's rates."""
 
 from __future__ import annotations
 
@@ -27,13 +28,13 @@ DT = 0.004
 def test_imu_white_noise_matches_the_density():
     noise = Px4SensorNoise()
     imu = ImuModel(noise, np.random.default_rng(1))
-    samples = [imu.measure([0, 0, -9.81], [0, 0, 0], DT) for _ in range(20000)]
+    samples = [imu.measure([0, 0, 9.81], [0, 0, 0], DT) for _ in range(20000)]
     acc = np.array([a for a, _ in samples])
     gyro = np.array([g for _, g in samples])
     # Gazebo: sigma per sample = density / sqrt(dt)
     assert gyro.std(0) == pytest.approx([0.0008726646 / math.sqrt(DT)] * 3, rel=0.03)
     assert acc.std(0) == pytest.approx([0.00637 / math.sqrt(DT)] * 3, rel=0.03)
-    assert acc.mean(0) == pytest.approx([0, 0, -9.81], abs=0.005)
+    assert acc.mean(0) == pytest.approx([0, 0, 9.81], abs=0.005)
 
 
 def test_turn_on_bias_and_random_walk():
@@ -76,7 +77,8 @@ def test_mag_noise_and_bias(cfg: VehicleConfig):
     level_east = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # yaw 90 ENU
     truth = mag.truth(level_east)
     n, e, d = mag.field_ned
-    assert truth == pytest.approx([n, e, d])  # heading north: body x = north, y = east
+    # yaw 90 deg in ENU heads north: body x (forward) = north, y (left) = west, z (up) = up
+    assert truth == pytest.approx([n, -e, -d])
     reads = np.array([mag.measure(level_east, 0.01) for _ in range(5000)])
     assert (reads - truth).std(0) == pytest.approx([0.4e-3 / math.sqrt(0.01)] * 3, rel=0.1)
 
@@ -135,12 +137,12 @@ def test_gps_statistics_follow_gazebo(cfg: VehicleConfig):
         gps.propagate(DT)
         if k % 25 == 0:
             fixes.append(gps.measure([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]))
-    vel = np.array([f.vel_ned_mps for f in fixes])
+    vel = np.array([f.velocity_enu_mps for f in fixes])
     assert vel.std(0) == pytest.approx([0.2 * math.sqrt(DT)] * 2 + [0.4 * math.sqrt(DT)], rel=0.1)
     # Gazebo's bias: b += rw sqrt(dt) n dt - b / 60 per tick; stationary sigma from that law
     a = 1.0 - 1.0 / 60.0
     sigma_xy = 2.0 * DT**1.5 / math.sqrt(1.0 - a * a)
-    alt = np.array([f.alt_m for f in fixes]) - 489.0
+    alt = np.array([f.position_enu_m[2] for f in fixes]) - 1.0
     assert alt.std() == pytest.approx(2.0 * sigma_xy, rel=0.15)  # z walk is twice xy's
     assert alt.std() < 0.01  # Gazebo's GPS is nearly perfect: millimetres
 
@@ -149,10 +151,12 @@ def test_gps_off_is_exact(cfg: VehicleConfig):
     quiet = override(cfg, px4={"noise": {"enabled": False}})
     gps = GpsModel(quiet.px4, np.random.default_rng(0), enabled=False)
     gps.propagate(DT)
-    fix = gps.measure([0.0, 0.0, 0.0], [1.0, 2.0, -0.5])
-    assert (fix.lat_deg, fix.lon_deg, fix.alt_m) == (47.397742, 8.545594, 488.0)
-    assert fix.vel_ned_mps.tolist() == [2.0, 1.0, 0.5]  # ENU (1, 2, -0.5) -> NED
+    fix = gps.measure([3.0, 4.0, 5.0], [1.0, 2.0, -0.5])
+    assert fix.position_enu_m.tolist() == [3.0, 4.0, 5.0]
+    assert fix.velocity_enu_mps.tolist() == [1.0, 2.0, -0.5]
+    # course from north clockwise: 1 m/s east, 2 m/s north
     assert fix.course_deg == pytest.approx(math.degrees(math.atan2(1.0, 2.0)))
+    assert fix.ground_speed_mps == pytest.approx(math.sqrt(5.0))
 
 
 def test_the_imu_integrates_to_the_simulated_velocity_while_the_legs_swing(cfg):
@@ -163,7 +167,6 @@ def test_the_imu_integrates_to_the_simulated_velocity_while_the_legs_swing(cfg):
     instead: measured here 0.14 m/s^2 off the tick's mean (median), 2.0 (p95) and 250 (max, at
     the servo's reversals), which PX4 would take as the whole 4 ms."""
     from qr01.geometry import GRAVITY_MPS2, quat_to_matrix
-    from qr01.hw.frames import frd_to_flu
     from qr01.sim.sensors import TrajectoryImu
     from qr01.sim.simulator import Simulator, airframe_of
     from qr01.world import Scenario
@@ -182,12 +185,44 @@ def test_the_imu_integrates_to_the_simulated_velocity_while_the_legs_swing(cfg):
         R0 = quat_to_matrix(sim.state_lists()[2])
         sim.step(2)
         _, v, q, _ = sim.state_lists()
-        f_frd, _ = imu.sample(v, q, dt)
+        f_flu, _ = imu.sample(v, q, dt)
         g = np.array([0.0, 0.0, GRAVITY_MPS2])
-        dv_imu += (R0 @ frd_to_flu(f_frd) - g) * dt
+        dv_imu += (R0 @ np.asarray(f_flu) - g) * dt
         mujoco.mj_forward(sim.model, sim.data)
         dv_mujoco += (quat_to_matrix(q) @ accel - g) * dt
     truth = np.asarray(sim.state_lists()[1]) - np.asarray(v0)
     assert abs(sim.servo_angle_rad) > 0.1  # the legs did swing
     assert np.linalg.norm(dv_imu - truth) < 1e-9
     print("MuJoCo accelerometer integrated, error (m/s):", np.linalg.norm(dv_mujoco - truth))
+
+
+def test_the_suite_samples_at_px4s_rates_and_one_seed_gives_one_stream(cfg: VehicleConfig):
+    """The world's sensors: 100 s on the 4 ms tick give PX4's configured rates (baro 50 Hz,
+    mag 100 Hz, GPS 10 Hz) to the sample, the same readings for the same seed, and the
+    vision modes' inertial-only suite the same IMU and barometer as the full one (one
+    generator per sensor: GPS and magnetometer off change nobody else's draws)."""
+    from qr01.sim.sensor_suite import SensorSuite
+
+    state = ([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    level = np.eye(3)
+
+    def run(sensors: set[str], seed: int = 7) -> list:
+        suite = SensorSuite(cfg, seed, DT, 9.81, sensors)
+        return [suite.sample(k * 4000, state, level) for k in range(25000)]
+
+    full = run({"imu", "baro", "mag", "gps"})
+    fields = ("baro", "mag_flu_gauss", "gps")
+    counts = [sum(getattr(r, f) is not None for r in full) for f in fields]
+    assert counts == [50 * 100, 100 * 100, 10 * 100]
+    again = run({"imu", "baro", "mag", "gps"})
+    assert [r.accel_flu_mps2 for r in again] == [r.accel_flu_mps2 for r in full]
+    inertial = run({"imu", "baro"})
+    assert [r.gyro_flu_radps for r in inertial] == [r.gyro_flu_radps for r in full]
+    assert [r.baro for r in inertial] == [r.baro for r in full]
+    assert all(r.gps is None and r.mag_flu_gauss is None for r in inertial)
+    other = run({"imu", "baro"}, seed=8)
+    assert other[0].accel_flu_mps2 != full[0].accel_flu_mps2
+    # at rest level the accelerometer reads +g up in FLU (PX4 reads -g along FRD's z)
+    assert np.mean([r.accel_flu_mps2[2] for r in full]) == pytest.approx(9.81, abs=0.01)
+    with pytest.raises(ValueError, match="sensors must be among"):
+        SensorSuite(cfg, 0, DT, 9.81, {"lidar"})

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from qr01.sim.rates import Every
-from qr01.sim.sensors import GpsModel
+from qr01.sim.sensors import GpsModel, geodetic_wire
 from qr01.sim.sim_world import SimWorld
 from qr01.world import Scenario, thesis_world
 
@@ -101,9 +101,10 @@ def test_sim_serve_and_the_px4_bridge_place_gps_identically(cfg, east, north, up
 
     gps = GpsModel(cfg.px4, np.random.default_rng(0), enabled=False)
     fix = gps.measure([east, north, up], [0.0, 0.0, 0.0])
-    wire = (round(fix.lat_deg * 1e7), round(fix.lon_deg * 1e7), round(fix.alt_m * 1000.0))
+    wire = geodetic_wire(fix.position_enu_m, cfg.px4)  # what the bridge's HIL_GPS carries
     server = Px4SimServer.__new__(Px4SimServer)  # the projection only: no sockets
     server.cfg = cfg
     assert server._geodetic([east, north, up]) == wire
-    back = server._world_of(fix.lat_deg, fix.lon_deg, fix.alt_m)
-    assert np.allclose(back, [east, north, up], atol=1e-6)
+    lat, lon, alt = (c * k for c, k in zip(wire, (1e-7, 1e-7, 1e-3), strict=True))
+    back = server._world_of(lat, lon, alt)
+    assert np.allclose(back[:2], [east, north], atol=0.02) and abs(back[2] - up) <= 5e-4

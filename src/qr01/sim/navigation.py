@@ -12,17 +12,17 @@ position, velocity and attitude come from:
 - ``vision-render``: IMU, barometer and vision poses from MuJoCo-rendered camera frames of
   the floor textured with the tag map, through :func:`qr01.localization.pose.localize`.
 
-IMU, barometer, GPS and magnetometer are :mod:`qr01.sim.sensors`' models (PX4's Gazebo
-plugins), the same ones the PX4 bridge feeds to PX4, each with its own generator seeded from
-the scenario's seed, so the run stays deterministic and the simulator's own random draws
-(ToF noise, gusts) are the same in every mode. The landing node gets the estimate as its
+IMU, barometer, GPS and magnetometer are the world's
+:class:`~qr01.sim.sensor_suite.SensorSuite` (PX4's Gazebo plugins at PX4's rates), the very
+readings the PX4 bridge feeds to PX4, each model with its own generator seeded from the
+scenario's seed, so the run stays deterministic and the simulator's own random draws (ToF
+noise, gusts) are the same in every mode. The landing node gets the estimate as its
 :class:`~qr01.ports.Odometry`; the physics judge keeps the truth.
 
 The tag map lies on the floor with its frame the world's shifted by its south-west corner
 (``p_world = p_map + (x0, y0, 0)``, :mod:`qr01.sim.vision`).
 
-Frames: world ENU, body FLU; the sensor models speak NED / FRD, converted in
-:mod:`qr01.hw.frames`.
+Frames: world ENU, body FLU, as the sensors read (no PX4 frames in process).
 """
 
 from __future__ import annotations
@@ -33,19 +33,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from qr01.config import VehicleConfig
-from qr01.geometry import GRAVITY_MPS2
-from qr01.hw.frames import frd_to_flu, ned_to_enu
 from qr01.ports import Odometry
 from qr01.px4like.estimator import Estimator
-from qr01.sim.rates import Every, sim_time_us
-from qr01.sim.sensors import (
-    BaroModel,
-    GpsModel,
-    ImuModel,
-    MagModel,
-    TrajectoryImu,
-    geodetic_to_enu,
-)
+from qr01.sim.rates import Every
+from qr01.sim.sensor_suite import SENSORS
 from qr01.sim.vision import (
     LocalizationError,
     MapPlacement,
@@ -57,6 +48,7 @@ from qr01.sim.vision import (
 from qr01.world import Scenario
 
 if TYPE_CHECKING:
+    from qr01.sim.sensor_suite import SensorSample
     from qr01.sim.sim_world import SimWorld
 
 __all__ = [
@@ -74,8 +66,11 @@ __all__ = [
 LOCALIZATION_MODES = ("truth", "gps", "vision-model", "vision-render")
 #: ``qr01 simulate`` and ``qr01 campaign`` default (docs/localization.md says why).
 DEFAULT_LOCALIZATION = "vision-model"
-#: Seeds of the navigation sensors' generators: [scenario seed, NAV_SEED_TAG] spawns them.
+#: The vision model's generator: the 5th spawned from [scenario seed, NAV_SEED_TAG].
 NAV_SEED_TAG = 15
+#: What each mode reads of the world's sensors (IMU and barometer always).
+INERTIAL = frozenset({"imu", "baro"})
+MODE_SENSORS = {"gps": SENSORS, "vision-model": INERTIAL, "vision-render": INERTIAL}
 #: Rendered frames go to the log at most this often (Hz); their detections with every record.
 IMAGE_LOG_HZ = 5.0
 #: EKF2_BARO_RATE (Hz): the barometer is fused at most this often.
@@ -116,7 +111,8 @@ class Navigation:
         ``autopilot.control_hz``.
     scenario : Scenario
     world : SimWorld
-        Read only: its simulator's state and (vision-render) model, and its tick.
+        Made with ``sensors=MODE_SENSORS[mode]`` (or more); read only: its sensors, its
+        simulator's state and (vision-render) model, and its tick.
     mode : {"gps", "vision-model", "vision-render"}
     tag_map : TagMap, optional
         vision-render: the map the floor is textured with (in its own frame).
@@ -136,16 +132,14 @@ class Navigation:
         check_mode(mode)
         if mode == "truth":
             raise LocalizationError("truth mode flies without a Navigation")
+        if world.sensors is None or (mode == "gps" and world.sensors.gps is None):
+            raise LocalizationError(f"{mode} needs a SimWorld with sensors {MODE_SENSORS[mode]}")
         sim = world.sim
-        self.cfg, self.sim, self.mode, self.scenario = cfg, sim, mode, scenario
+        self.cfg, self.sim, self.world, self.mode, self.scenario = cfg, sim, world, mode, scenario
         px4 = cfg.px4
         self.dt = world.tick_s
         rngs = np.random.default_rng([scenario.seed, NAV_SEED_TAG]).spawn(6)
-        on = px4.noise.enabled
-        self.imu = ImuModel(px4.noise, rngs[0], on)
-        self.baro = BaroModel(px4.noise, rngs[1], GRAVITY_MPS2, on)
-        self.gps = GpsModel(px4, rngs[2], on)
-        self.mag = MagModel(px4, rngs[3], on)
+        self.field_enu = world.sensors.mag.field_enu if world.sensors.mag is not None else None
         self.estimator = Estimator(cfg.estimator, 1.0 / self.dt)
         self.placement = placement
         self.vision: VisionModelSource | VisionRenderSource | None = None
@@ -161,12 +155,9 @@ class Navigation:
         self._rates = {
             # EKF2_BARO_RATE: barometer fused at most at 20 Hz
             "baro": Every(min(px4.baro_hz, BARO_FUSION_HZ)),
-            "gps": Every(px4.gps_hz),
             "camera": Every(cfg.camera.rate_hz),
             "rest": Every(ZERO_VELOCITY_HZ),
         }
-        self._base = sim.data.body("base")
-        self.trajectory_imu = TrajectoryImu()
         self.last_fix: VisionFix | None = None
         self.fixes = 0
         self.fixes_valid = 0
@@ -179,56 +170,27 @@ class Navigation:
         yaw = math.radians(self.scenario.start_yaw_deg)
         self.estimator.initialize(t, pos, (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)))
 
-    def _imu(
-        self, vel: list[float], quat: list[float]
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """The IMU sample of the tick just simulated (:class:`~qr01.sim.sensors.TrajectoryImu`)
-        plus the IMU model's noise and bias. Body FLU: specific force (m/s^2), rates (rad/s)."""
-        (f0, f1, f2), (w0, w1, w2) = self.trajectory_imu.sample_flu(vel, quat, self.dt)
-        # FLU <-> FRD negates y and z, which is exact: the same numbers as through arrays
-        (a0, a1, a2), (g0, g1, g2) = self.imu.measure_tuples(
-            (f0, -f1, -f2), (w0, -w1, -w2), self.dt
-        )
-        return (a0, -a1, -a2), (g0, -g1, -g2)
-
     def step(self, t: float, landed: bool) -> None:
-        """One control tick at time ``t``: an IMU sample into the filter, then whatever
-        barometer, GPS, magnetometer or camera sample is due. ``landed``: the autopilot's land
-        detector (EKF2 fuses zero velocity at rest)."""
-        pos, vel, quat, _ = self.sim.state_lists()
-        t_us = sim_time_us(t)
+        """One control tick at time ``t``: the world's IMU reading into the filter, then
+        whatever barometer, GPS, magnetometer or camera sample is due. ``landed``: the
+        autopilot's land detector (EKF2 fuses zero velocity at rest)."""
+        reading = self.world.sense()
+        pos, quat = reading.position_m, reading.quat_wxyz
+        t_us = reading.t_us
         est = self.estimator
         if not est.initialized:
-            self._initialize(t, pos)
-            self.trajectory_imu.sample(vel, quat, self.dt)  # the deltas start here
+            self._initialize(t, pos)  # the first IMU reading ends no period: not fused
         else:
-            acc, gyr = self._imu(vel, quat)
-            est.predict(self.dt, acc, gyr)
-        px4, ec = self.cfg.px4, self.cfg.estimator
-        if self.mode == "gps":
-            self.gps.propagate(self.dt)
-        if self._rates["baro"].due(t_us):
-            b = self.baro.measure(px4.home_alt_m + pos[2], self._rates["baro"].period_s)
-            est.fuse_height("baro", b.pressure_alt_m - px4.home_alt_m, ec.baro_noise_m)
+            est.predict(self.dt, reading.accel_flu_mps2, reading.gyro_flu_radps)
+        ec = self.cfg.estimator
+        if reading.baro is not None and self._rates["baro"].due(t_us):
+            est.fuse_height(
+                "baro", reading.baro.pressure_alt_m - self.cfg.px4.home_alt_m, ec.baro_noise_m
+            )
         if self._rates["rest"].due(t_us) and landed:
             est.fuse_zero_velocity()
-        if self.mode == "gps":
-            if self._rates["gps"].due(t_us):
-                gps_fix = self.gps.measure(pos, vel)
-                p = geodetic_to_enu(
-                    gps_fix.lat_deg,
-                    gps_fix.lon_deg,
-                    gps_fix.alt_m,
-                    px4.home_lat_deg,
-                    px4.home_lon_deg,
-                    px4.home_alt_m,
-                )
-                sd = ec.gps_pos_noise_m
-                est.fuse_position("gps", p, np.diag([sd * sd, sd * sd, (1.5 * sd) ** 2]), t)
-                est.fuse_velocity("gps", ned_to_enu(gps_fix.vel_ned_mps), ec.gps_vel_noise_mps)
-                rot = self._base.xmat.reshape(3, 3)
-                mag = frd_to_flu(self.mag.measure(rot, 1.0 / px4.gps_hz))
-                est.fuse_mag_heading(mag, self.mag.field_enu)
+        if reading.gps is not None:
+            self._fuse_gps(t, reading)
         elif self.vision is not None and self._rates["camera"].due(t_us):
             fix = self.vision.measure(t, pos, quat)
             self.fixes += 1
@@ -236,6 +198,17 @@ class Navigation:
                 self.fixes_valid += 1
                 est.fuse_vision(fix.position_m, fix.quat_wxyz, fix.covariance, t)
             self.last_fix = self._new_fix = fix
+
+    def _fuse_gps(self, t: float, reading: SensorSample) -> None:
+        """A GPS fix's position and velocity, and the magnetometer's heading with it."""
+        assert reading.gps is not None and self.world.sensors is not None
+        est, ec = self.estimator, self.cfg.estimator
+        sd = ec.gps_pos_noise_m
+        cov = np.diag([sd * sd, sd * sd, (1.5 * sd) ** 2])
+        est.fuse_position("gps", reading.gps.position_enu_m, cov, t)
+        est.fuse_velocity("gps", reading.gps.velocity_enu_mps, ec.gps_vel_noise_mps)
+        if self.field_enu is not None:
+            est.fuse_mag_heading(self.world.sensors.last_mag_flu_gauss, self.field_enu)
 
     def state_lists(self) -> tuple[list[float], list[float], list[float], list[float]]:
         """The estimate for :meth:`qr01.px4like.autopilot.Autopilot.update`."""

@@ -60,14 +60,8 @@ from qr01.sim.device_server import DeviceServer
 from qr01.sim.model import RAY_GEOMGROUP
 from qr01.sim.px4_airframe import command_to_thrust_n
 from qr01.sim.rates import Every
-from qr01.sim.sensors import (
-    BaroModel,
-    GpsModel,
-    ImuModel,
-    MagModel,
-    TrajectoryImu,
-    enu_to_geodetic,
-)
+from qr01.sim.sensor_suite import SENSORS, SensorSample
+from qr01.sim.sensors import GpsFix, geodetic_wire
 from qr01.sim.sim_world import SimWorld
 from qr01.world import Scenario
 
@@ -281,30 +275,15 @@ class Px4Bridge:
                 f"px4.sensor_hz ({px4.sensor_hz}) must make a sensor period that is a whole "
                 f"number of physics steps ({cfg.sim.timestep_s} s)"
             )
-        self.world = SimWorld(cfg, scenario, gear, tick_hz=px4.sensor_hz)  # type: ignore[arg-type]
+        self.world = SimWorld(cfg, scenario, gear, tick_hz=px4.sensor_hz, sensors=SENSORS)  # type: ignore[arg-type]
         self.sim, self.judge = self.world.sim, self.world.judge
         self.steps_per_tick = self.world.tick_steps
         self.dt_s = self.period_us * 1e-6
-        self._rates = {
-            "gps": Every(px4.gps_hz),
-            "mag": Every(px4.mag_hz),
-            "baro": Every(px4.baro_hz),
-        }
+        self._camera_rate = Every(cfg.camera.rate_hz)
         self._state_q: Every | None = None  # HIL_STATE_QUATERNION once PX4 asks for it
         self._truth_rate = Every(truth_hz) if truth_hz is not None else None
         self._truth: dict[str, list[float]] = {c: [] for c in TRUTH_COLUMNS}
-        # one generator per sensor, all from the scenario's seed
-        rngs = np.random.default_rng([scenario.seed, SIMULATOR_TCP_PORT]).spawn(4)
-        on = px4.noise.enabled
-        self.imu = ImuModel(px4.noise, rngs[0], on)
-        self.mag = MagModel(px4, rngs[1], on)
-        self.baro = BaroModel(px4.noise, rngs[2], self.gravity_mps2, on)
-        self.gps = GpsModel(px4, rngs[3], on)
-        self._last_mag = np.zeros(3)
-        self._last_baro = self.baro.measure(px4.home_alt_m, self.dt_s)
-        self._mag_last_us = self._baro_last_us = 0
         d = self.sim.data
-        self.trajectory_imu = TrajectoryImu()
         self._base = d.body("base")
         self._tof_site = d.site("tof")
         self._base_id = self.sim.model.body("base").id
@@ -340,16 +319,10 @@ class Px4Bridge:
             return None
         from qr01.sim.vision import VisionModelSource, map_for_scenario
 
-        self._rates["camera"] = Every(self.cfg.camera.rate_hz)
         rng = np.random.default_rng([self.scenario.seed, SIMULATOR_TCP_PORT, VISION_SEED_TAG])
         return VisionModelSource(self.cfg, self.scenario, map_for_scenario(self.scenario), rng)
 
     # ------------------------------------------------------------------ properties
-    @property
-    def gravity_mps2(self) -> float:
-        """Magnitude of the model's gravity (m/s^2)."""
-        return float(np.linalg.norm(self.sim.model.opt.gravity))
-
     @property
     def time_usec(self) -> int:
         """HIL_SENSOR time of the current state (us): one period after the simulator's."""
@@ -437,33 +410,28 @@ class Px4Bridge:
             self._drop_link()
             return False
 
-    def _send_sensors(self, t_us: int, tof_due: bool) -> tuple[int, bool]:
-        pos, vel, quat, rate = self.sim.state_lists()
-        # the tick's delta velocity and angle, as in the in-process estimator (not MuJoCo's
-        # accelerometer: see TrajectoryImu)
-        accel, gyro = self.imu.measure(*self.trajectory_imu.sample(vel, quat, self.dt_s), self.dt_s)
+    def _send_sensors(self, t_us: int, reading: SensorSample, tof_due: bool) -> tuple[int, bool]:
+        """HIL_SENSOR with the world's readings in PX4's body FRD (the tick's delta velocity
+        and angle, see :class:`~qr01.sim.sensors.TrajectoryImu`; the last magnetometer and
+        barometer readings, flagged when new), then HIL_GPS and the other messages due, all
+        stamped ``t_us`` (PX4's clock)."""
+        suite = self.world.sensors
+        assert suite is not None and suite.last_baro is not None  # baro is due on tick 0
         fields = FIELDS_ACCEL | FIELDS_GYRO
-        rot = self._base.xmat.reshape(3, 3)
-        if self._rates["mag"].due(t_us):
-            dt = (t_us - self._mag_last_us) * 1e-6 if self._mag_last_us else self.dt_s
-            self._last_mag = self.mag.measure(rot, dt)
-            self._mag_last_us = t_us
+        if reading.mag_flu_gauss is not None:
             fields |= FIELDS_MAG
             self.stats.mag += 1
-        alt = self.cfg.px4.home_alt_m + float(self._base.xpos[2])
-        if self._rates["baro"].due(t_us):
-            dt = (t_us - self._baro_last_us) * 1e-6 if self._baro_last_us else self.dt_s
-            self._last_baro = self.baro.measure(alt, dt)
-            self._baro_last_us = t_us
+        if reading.baro is not None:
             fields |= FIELDS_BARO
             self.stats.baro += 1
-        b, mg = self._last_baro, self._last_mag
+        accel, gyro = flu_to_frd(reading.accel_flu_mps2), flu_to_frd(reading.gyro_flu_radps)
+        mag, b = flu_to_frd(suite.last_mag_flu_gauss), suite.last_baro
         ok = self._send(
             "hil_sensor_send",
             t_us,
             *(float(v) for v in accel),
             *(float(v) for v in gyro),
-            *(float(v) for v in mg),
+            *(float(v) for v in mag),
             b.abs_pressure_hpa,
             0.0,
             b.pressure_alt_m,
@@ -471,15 +439,20 @@ class Px4Bridge:
             fields,
             0,
         )
-        self.gps.propagate(self.dt_s)
+        pos, vel, quat, rate = (
+            reading.position_m,
+            reading.velocity_mps,
+            reading.quat_wxyz,
+            reading.rate_radps,
+        )
         gps = False
-        if ok and self._rates["gps"].due(t_us):
-            gps = self._send_gps(t_us, pos, vel)
+        if ok and reading.gps is not None:
+            gps = self._send_gps(t_us, reading.gps)
         if ok and self._state_q is not None and self._state_q.due(t_us):
             self._send_state_quaternion(t_us, pos, vel, quat, rate)
         if ok and self.distance_sensor and tof_due:
             self._send_distance(t_us)
-        if ok and self.vision is not None and self._rates["camera"].due(t_us):
+        if ok and self.vision is not None and self._camera_rate.due(t_us):
             self._send_vision(t_us, pos, quat)
         return fields, gps
 
@@ -509,19 +482,20 @@ class Px4Bridge:
         except OSError:
             self._drop_link()
 
-    def _send_gps(self, t_us: int, pos: list[float], vel: list[float]) -> bool:
-        fix = self.gps.measure(pos, vel)
-        v = fix.vel_ned_mps
+    def _send_gps(self, t_us: int, fix: GpsFix) -> bool:
+        """HIL_GPS: the fix projected onto PX4's latitude and longitude, velocity in NED."""
         px4 = self.cfg.px4
+        lat_e7, lon_e7, alt_mm = geodetic_wire(fix.position_enu_m, px4)
+        v = enu_to_ned(fix.velocity_enu_mps)
         speed = fix.ground_speed_mps
         cog = round(fix.course_deg * 100.0) % 36000 if speed > 0.01 else 65535
         ok = self._send(
             "hil_gps_send",
             UTC_START_US + t_us,
             GPS_FIX_3D,
-            round(fix.lat_deg * 1e7),
-            round(fix.lon_deg * 1e7),
-            round(fix.alt_m * 1000.0),
+            lat_e7,
+            lon_e7,
+            alt_mm,
             min(round(px4.gps_eph_m * 100.0), 65535),
             min(round(px4.gps_epv_m * 100.0), 65535),
             min(round(speed * 100.0), 65535),
@@ -537,8 +511,7 @@ class Px4Bridge:
     def _send_state_quaternion(
         self, t_us: int, pos: list[float], vel: list[float], quat: list[float], rate: list[float]
     ) -> None:
-        px4 = self.cfg.px4
-        lat, lon, alt = enu_to_geodetic(pos, px4.home_lat_deg, px4.home_lon_deg, px4.home_alt_m)
+        lat_e7, lon_e7, alt_mm = geodetic_wire(pos, self.cfg.px4)
         q = quat_enu_flu_to_ned_frd(quat)
         w = flu_to_frd(rate)
         v = enu_to_ned(vel)
@@ -549,9 +522,9 @@ class Px4Bridge:
             t_us,
             [float(c) for c in q],
             *(float(c) for c in w),
-            round(lat * 1e7),
-            round(lon * 1e7),
-            round(alt * 1000.0),
+            lat_e7,
+            lon_e7,
+            alt_mm,
             *(_int16(c * 100.0) for c in v),
             airspeed,
             airspeed,
@@ -608,7 +581,7 @@ class Px4Bridge:
         # what the ToF sees
         mujoco.mj_forward(self.sim.model, self.sim.data)
         frame = self.world.poll_tof()
-        fields, gps = self._send_sensors(t_us, frame is not None)
+        fields, gps = self._send_sensors(t_us, self.world.sense(), frame is not None)
         lockstep = self._lockstep
         answered = self._await_answer(t_us, lockstep)
         if self._link is None:

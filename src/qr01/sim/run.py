@@ -38,7 +38,7 @@ from qr01.ports import (
 )
 from qr01.px4like.autopilot import Autopilot, Mode
 from qr01.sim.model import GearMode
-from qr01.sim.navigation import Navigation, check_mode
+from qr01.sim.navigation import MODE_SENSORS, Navigation, check_mode
 from qr01.sim.sim_world import SimWorld
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
@@ -263,13 +263,14 @@ def _world(
     """The world (with the tag map on the floor when rendering) and its navigation."""
     if localization == "truth":
         return SimWorld(cfg, scenario, gear), None
+    sensors = MODE_SENSORS[localization]
     if localization != "vision-render":
-        world = SimWorld(cfg, scenario, gear)
+        world = SimWorld(cfg, scenario, gear, sensors=sensors)
         return world, Navigation(cfg, scenario, world, localization)
     from qr01.sim.vision import floor_map
 
     tag_map, placement, texture = floor_map(scenario)
-    world = SimWorld(cfg, scenario, gear, floor_texture=texture)
+    world = SimWorld(cfg, scenario, gear, floor_texture=texture, sensors=sensors)
     return world, Navigation(cfg, scenario, world, localization, tag_map, placement)
 
 

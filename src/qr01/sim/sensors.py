@@ -1,15 +1,18 @@
-"""Sensor models of the PX4 SITL bridge: IMU, magnetometer, barometer and GPS.
+"""Sensor models of the simulated vehicle: IMU, magnetometer, barometer and GPS.
 
 Each model follows the PX4 Gazebo Classic plugin of the same sensor
 (PX4-SITL_gazebo-classic at 807b67b, 2026): the same noise and bias processes, the same
 default parameters (in :class:`qr01.config.schema.Px4SensorNoise`), the same standard
 atmosphere. Every model draws from its own numpy ``Generator``, so one seed gives the same
 readings and switching one sensor's noise off does not change the others'.
+:class:`qr01.sim.sensor_suite.SensorSuite` runs them at PX4's rates for every loop.
 
-Frames: the MuJoCo side is world ENU / body FLU; every output here is what PX4 reads, in world
-NED / body FRD, through :mod:`qr01.hw.frames`. Units as in MAVLink's HIL_SENSOR and HIL_GPS:
-m/s^2, rad/s, gauss, hPa, degC; GPS in degrees, m AMSL and m/s (the bridge scales to the
-message's integers).
+Frames: world ENU / body FLU, as MuJoCo and the in-process estimator use them. PX4's NED / FRD
+(and GPS's latitude and longitude) exist only at the MAVLink edge, in the PX4 bridge, through
+:mod:`qr01.hw.frames` and :func:`enu_to_geodetic`. The noise processes are the same three
+independent axes in either frame (isotropic densities), so a reading in FLU is the Gazebo
+plugin's reading with y and z negated. Units as in MAVLink's HIL_SENSOR: m/s^2, rad/s,
+gauss, hPa, degC; GPS in m and m/s (ENU).
 
 Deviations from Gazebo, on purpose (see docs/px4.md):
 
@@ -36,7 +39,7 @@ from qr01.geometry import (
     quat_rotate,
     quat_to_rotvec,
 )
-from qr01.hw.frames import ENU_FROM_NED, enu_to_ned, flu_to_frd
+from qr01.hw.frames import ENU_FROM_NED
 
 # PX4's own Earth radius (lib/geo, CONSTANTS_RADIUS_OF_EARTH), so PX4's local frame projects
 # back onto ours exactly. (Gazebo Classic uses 6353 km here.)
@@ -118,8 +121,8 @@ class TrajectoryImu:
 
     def sample(
         self, vel: list[float], quat: list[float], dt: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(specific force, rates) over the period that ends now, body FRD.
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(specific force, rates) over the period that ends now, body FLU.
 
         Parameters
         ----------
@@ -132,16 +135,9 @@ class TrajectoryImu:
 
         Returns
         -------
-        specific_force_frd_mps2, rate_frd_radps : ndarray, shape (3,)
-            In the attitude at the period's start; at rest level (0, 0, -g).
+        specific_force_flu_mps2, rate_flu_radps : tuple of 3 floats
+            In the attitude at the period's start; at rest level (0, 0, +g).
         """
-        f, rate = self.sample_flu(vel, quat, dt)
-        return flu_to_frd(np.asarray(f)), flu_to_frd(np.asarray(rate))
-
-    def sample_flu(
-        self, vel: list[float], quat: list[float], dt: float
-    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """:meth:`sample` as float tuples in body FLU (no arrays: the per-tick path)."""
         w, x, y, z = quat
         q1 = (float(w), float(x), float(y), float(z))
         v1 = (vel[0], vel[1], vel[2])
@@ -184,49 +180,49 @@ class ImuModel:
         )
 
     def measure(
-        self, specific_force_frd_mps2: ArrayLike, rate_frd_radps: ArrayLike, dt: float
+        self, specific_force_flu_mps2: ArrayLike, rate_flu_radps: ArrayLike, dt: float
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Noisy (accelerometer, gyroscope) from the truth, body FRD.
+        """Noisy (accelerometer, gyroscope) from the truth, body FLU.
 
         Parameters
         ----------
-        specific_force_frd_mps2 : array_like, shape (3,)
-            True specific force (acceleration minus gravity), body FRD (m/s^2); at rest on
-            level ground (0, 0, -g).
-        rate_frd_radps : array_like, shape (3,)
-            True body rates, FRD (rad/s).
+        specific_force_flu_mps2 : array_like, shape (3,)
+            True specific force (acceleration minus gravity), body FLU (m/s^2); at rest on
+            level ground (0, 0, +g).
+        rate_flu_radps : array_like, shape (3,)
+            True body rates, FLU (rad/s).
         dt : float
             Sample interval (s); the white noise per sample is density / sqrt(dt).
 
         Returns
         -------
         accel : ndarray, shape (3,)
-            m/s^2, body FRD.
+            m/s^2, body FLU.
         gyro : ndarray, shape (3,)
-            rad/s, body FRD.
+            rad/s, body FLU.
         """
-        f = np.asarray(specific_force_frd_mps2, dtype=float).tolist()
-        w = np.asarray(rate_frd_radps, dtype=float).tolist()
+        f = np.asarray(specific_force_flu_mps2, dtype=float).tolist()
+        w = np.asarray(rate_flu_radps, dtype=float).tolist()
         acc, gyr = self.measure_tuples((f[0], f[1], f[2]), (w[0], w[1], w[2]), dt)
         return np.array(acc), np.array(gyr)
 
     def measure_tuples(
         self,
-        specific_force_frd_mps2: tuple[float, float, float],
-        rate_frd_radps: tuple[float, float, float],
+        specific_force_flu_mps2: tuple[float, float, float],
+        rate_flu_radps: tuple[float, float, float],
         dt: float,
     ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """:meth:`measure` on float tuples (the per-tick path): the same draws in the same
         order, the same sums."""
         if not self.enabled:
-            return specific_force_frd_mps2, rate_frd_radps
+            return specific_force_flu_mps2, rate_flu_radps
         n = self.noise
-        gx, gy, gz = rate_frd_radps
+        gx, gy, gz = rate_flu_radps
         bx, by, bz = self.gyro_bias.step(dt).tolist()
         k = n.gyro_noise_density_radps_per_sqrt_hz / math.sqrt(dt)
         nx, ny, nz = self.rng.standard_normal(3).tolist()
         gyr = ((gx + bx) + k * nx, (gy + by) + k * ny, (gz + bz) + k * nz)
-        ax, ay, az = specific_force_frd_mps2
+        ax, ay, az = specific_force_flu_mps2
         bx, by, bz = self.accel_bias.step(dt).tolist()
         k = n.accel_noise_density_mps2_per_sqrt_hz / math.sqrt(dt)
         nx, ny, nz = self.rng.standard_normal(3).tolist()
@@ -278,7 +274,7 @@ class MagModel:
         )
 
     def truth(self, world_from_body_enu_flu: ArrayLike) -> NDArray[np.float64]:
-        """The field in body FRD (gauss) for an attitude.
+        """The field in body FLU (gauss) for an attitude.
 
         Parameters
         ----------
@@ -286,10 +282,10 @@ class MagModel:
             Rotation world ENU <- body FLU (MuJoCo's ``xmat`` of the body).
         """
         r = np.asarray(world_from_body_enu_flu, dtype=float).reshape(3, 3)
-        return flu_to_frd(r.T @ self.field_enu)
+        return r.T @ self.field_enu
 
     def measure(self, world_from_body_enu_flu: ArrayLike, dt: float) -> NDArray[np.float64]:
-        """Noisy field in body FRD (gauss), ``dt`` (s) since the last sample."""
+        """Noisy field in body FLU (gauss), ``dt`` (s) since the last sample."""
         m = self.truth(world_from_body_enu_flu)
         if not self.enabled:
             return m
@@ -406,33 +402,41 @@ def geodetic_to_enu(
     return np.array([east * EARTH_RADIUS_M, north * EARTH_RADIUS_M, alt_m - alt0_m])
 
 
+def geodetic_wire(enu_m: ArrayLike, px4: Px4Config) -> tuple[int, int, int]:
+    """MAVLink's integers for a world ENU point (m): latitude and longitude (1e-7 deg),
+    altitude AMSL (mm), with world (0, 0, 0) at the config's home (``px4.home_*``), through
+    PX4's own projection (:func:`enu_to_geodetic`). The one placement of HIL_GPS (the PX4
+    bridge) and GLOBAL_POSITION_INT (``sim serve``)."""
+    lat, lon, alt = enu_to_geodetic(enu_m, px4.home_lat_deg, px4.home_lon_deg, px4.home_alt_m)
+    return round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0)
+
+
 @dataclass(frozen=True)
-class GpsSample:
-    """One GPS fix as HIL_GPS carries it (before scaling to the message's integers).
+class GpsFix:
+    """One GPS fix in the world's frame; the PX4 bridge projects it onto latitude and
+    longitude (:func:`enu_to_geodetic`) and NED for HIL_GPS.
 
     Attributes
     ----------
-    lat_deg, lon_deg : float
-    alt_m : float
-        AMSL (m).
-    vel_ned_mps : ndarray, shape (3,)
-        Velocity, world NED (m/s).
+    position_enu_m : ndarray, shape (3,)
+        Antenna position with the receiver's noise and bias, world ENU (m).
+    velocity_enu_mps : ndarray, shape (3,)
+        Velocity with noise, world ENU (m/s).
     """
 
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    vel_ned_mps: NDArray[np.float64]
+    position_enu_m: NDArray[np.float64]
+    velocity_enu_mps: NDArray[np.float64]
 
     @property
     def ground_speed_mps(self) -> float:
         """Horizontal speed (m/s)."""
-        return math.hypot(float(self.vel_ned_mps[0]), float(self.vel_ned_mps[1]))
+        return math.hypot(float(self.velocity_enu_mps[0]), float(self.velocity_enu_mps[1]))
 
     @property
     def course_deg(self) -> float:
         """Course over ground from north clockwise, [0, 360) deg."""
-        return math.degrees(math.atan2(self.vel_ned_mps[1], self.vel_ned_mps[0])) % 360.0
+        east, north = float(self.velocity_enu_mps[0]), float(self.velocity_enu_mps[1])
+        return math.degrees(math.atan2(east, north)) % 360.0
 
 
 class GpsModel:
@@ -472,10 +476,8 @@ class GpsModel:
         walk = np.array([rxy, rxy, rz]) * s * draw[6:9]
         self.bias_enu = self.bias_enu + walk * dt - self.bias_enu / n.gps_correlation_steps
 
-    def measure(self, position_enu_m: ArrayLike, velocity_enu_mps: ArrayLike) -> GpsSample:
+    def measure(self, position_enu_m: ArrayLike, velocity_enu_mps: ArrayLike) -> GpsFix:
         """A fix for the true antenna position and velocity, world ENU (m, m/s)."""
         pos = np.asarray(position_enu_m, dtype=float) + self._pos_noise + self.bias_enu
         vel = np.asarray(velocity_enu_mps, dtype=float) + self._vel_noise
-        p = self.px4
-        lat, lon, alt = enu_to_geodetic(pos, p.home_lat_deg, p.home_lon_deg, p.home_alt_m)
-        return GpsSample(lat, lon, alt, enu_to_ned(vel))
+        return GpsFix(pos, vel)

@@ -77,7 +77,7 @@ from qr01.sim import px4_params
 from qr01.sim.battery import Battery
 from qr01.sim.device_server import DeviceServer
 from qr01.sim.rates import Every
-from qr01.sim.sensors import enu_to_geodetic, geodetic_to_enu
+from qr01.sim.sensors import geodetic_to_enu, geodetic_wire
 from qr01.sim.sim_world import SimWorld
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
@@ -751,14 +751,9 @@ class Px4SimServer:
         )
 
     def _geodetic(self, world_enu: ArrayLike) -> tuple[int, int, int]:
-        """Latitude, longitude (1e-7 deg) and altitude AMSL (mm) of a world ENU point: world
-        (0, 0, 0) is at the config's home (``px4.home_*``), in PX4's own projection, the one
-        the PX4 bridge's HIL_GPS uses (:func:`qr01.sim.sensors.enu_to_geodetic`)."""
-        px4 = self.cfg.px4
-        lat, lon, alt = enu_to_geodetic(
-            world_enu, px4.home_lat_deg, px4.home_lon_deg, px4.home_alt_m
-        )
-        return round(lat * 1e7), round(lon * 1e7), round(alt * 1000)
+        """Latitude, longitude (1e-7 deg) and altitude AMSL (mm) of a world ENU point, as the
+        PX4 bridge's HIL_GPS places it (:func:`qr01.sim.sensors.geodetic_wire`)."""
+        return geodetic_wire(world_enu, self.cfg.px4)
 
     def _send_global_position(self) -> None:
         o = self.sim.odometry()

@@ -1,5 +1,5 @@
-"""One simulated world under every simulation loop: MuJoCo, the ToF's schedule, the physics
-judge at its configured rate, stepped by one method.
+"""One simulated world under every simulation loop: MuJoCo, the sensors at PX4's rates, the
+ToF's schedule, the physics judge at its configured rate, stepped by one method.
 
 ``qr01 simulate`` (:mod:`qr01.sim.run`), ``qr01 sim serve`` (:mod:`qr01.sim.serve`), the PX4
 bridge (:mod:`qr01.sim.px4_bridge`) and ``qr01 stand`` (:mod:`qr01.sim.stand`) are adapters
@@ -12,6 +12,7 @@ loop flies it. As dm_control's ``Environment`` owns the one loop over ``Physics`
 One tick of a loop::
 
     frame = world.poll_tof()          # the ToF frame due at this tick, or None
+    reading = world.sense()           # IMU, and the baro, mag, GPS readings due (if sensed)
     ...                                # the adapter: sensors out, thrusts in
     world.advance(thrust_n, armed)     # judge (if due) at the tick's state, then physics
 
@@ -20,7 +21,7 @@ Frames: world ENU, body FLU, as :class:`~qr01.sim.simulator.Simulator`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,7 @@ from qr01.ports import Odometry, ToFFrame
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import FloorTexture, GearMode
 from qr01.sim.rates import Every, sim_time_us
+from qr01.sim.sensor_suite import SensorSample, SensorSuite
 from qr01.sim.simulator import Simulator
 from qr01.world import Scenario
 
@@ -53,6 +55,9 @@ class SimWorld:
         physics rate for ``stand``.
     floor_texture : FloorTexture, optional
         An image on the floor (the tag map of ``--localization vision-render``).
+    sensors : collection of str, optional
+        The PX4 sensors the loop reads through :meth:`sense` (names of
+        :data:`qr01.sim.sensor_suite.SENSORS`); none by default (truth, ``sim serve``).
 
     Attributes
     ----------
@@ -63,6 +68,8 @@ class SimWorld:
         Fed MuJoCo's contacts at ``judge.rate_hz``.
     tick_steps : int
         Physics steps per tick.
+    sensors : SensorSuite or None
+        The sensor models, when any were asked for.
     """
 
     def __init__(
@@ -73,6 +80,7 @@ class SimWorld:
         *,
         tick_hz: float | None = None,
         floor_texture: FloorTexture | None = None,
+        sensors: Collection[str] = (),
     ):
         self.cfg, self.scenario = cfg, scenario
         self.sim = Simulator(cfg, scenario, gear, floor_texture)
@@ -82,12 +90,23 @@ class SimWorld:
         tick_us = sim_time_us(self.tick_s)
         self._tof_rate = Every(cfg.tof.rate_hz, tick_us)
         self._judge_rate = Every(cfg.judge.rate_hz)
+        self.sensors = (
+            SensorSuite(cfg, scenario.seed, self.tick_s, self.gravity_mps2, sensors)
+            if sensors
+            else None
+        )
+        self._base = self.sim.data.body("base")
         self.ticks = 0
 
     @property
     def tick_s(self) -> float:
         """Simulated time per tick (s)."""
         return self.tick_steps * self.sim.timestep_s
+
+    @property
+    def gravity_mps2(self) -> float:
+        """Magnitude of the model's gravity (m/s^2)."""
+        return float(np.linalg.norm(self.sim.model.opt.gravity))
 
     @property
     def time_s(self) -> float:
@@ -106,6 +125,20 @@ class SimWorld:
         if not self._tof_rate.due(self.time_us):
             return None
         return self.sim.read_tof()
+
+    def sense(self) -> SensorSample:
+        """The sensors' readings at this tick's state: ask once per tick, before
+        :meth:`advance`.
+
+        Raises
+        ------
+        RuntimeError
+            For a world made without sensors.
+        """
+        if self.sensors is None:
+            raise RuntimeError("this SimWorld was made without sensors (SimWorld(sensors=...))")
+        state = self.sim.state_lists()
+        return self.sensors.sample(self.time_us, state, self._base.xmat.reshape(3, 3))
 
     def advance(
         self,
