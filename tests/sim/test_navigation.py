@@ -313,7 +313,7 @@ def test_a_rendered_frame_localizes_to_the_true_pose(cfg, tmp_path):
     """The floor texture and the MuJoCo camera agree with map.yaml: a frame rendered at a known
     pose gives that pose back through localize, to a millimetre."""
     pytest.importorskip("moms_apriltag")
-    from qr01.sim.render import RenderError
+    from qr01.sim.gl import RenderError
     from qr01.sim.simulator import Simulator
     from qr01.sim.vision import VisionRenderSource, floor_map
 

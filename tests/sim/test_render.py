@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from qr01.cli import main
-from qr01.sim import render
+from qr01.sim import gl, render, scene, video_files
 from qr01.sim.run import run_mission
 from qr01.sim.simulator import Simulator
 from qr01.world import Plane, Scenario
@@ -52,8 +52,8 @@ def test_video_has_the_frames(video_run):
 
         reader = imageio_ffmpeg.read_frames(str(rec.video_path))
         meta = next(reader)
-        assert tuple(meta["size"]) == render.VIDEO_SIZE
-        w, h = render.VIDEO_SIZE
+        assert tuple(meta["size"]) == gl.VIDEO_SIZE
+        w, h = gl.VIDEO_SIZE
         frames = [np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in reader]
         assert len(frames) == rec.frames_written
         assert all(_busy(f) > 10 for f in frames[:: max(1, len(frames) // 8)])
@@ -66,7 +66,7 @@ def test_snapshot_of_every_phase(video_run):
     assert names == sorted(f"snap_plane1_{n}.png" for n in render.SNAPSHOT_ORDER)
     for name in names:
         img = np.asarray(Image.open(out / name).convert("RGB"))
-        assert img.shape == (render.SNAPSHOT_SIZE[1], render.SNAPSHOT_SIZE[0], 3)
+        assert img.shape == (gl.SNAPSHOT_SIZE[1], gl.SNAPSHOT_SIZE[0], 3)
         assert _busy(img) > 10, name
     assert rec.render_time_s > 0
 
@@ -74,7 +74,7 @@ def test_snapshot_of_every_phase(video_run):
 @pytest.fixture(scope="module")
 def renderer(cfg):
     sim = Simulator(cfg, SCENARIO, "kinematic")
-    r = render.OffscreenRenderer(sim.model, render.VIDEO_SIZE)
+    r = gl.OffscreenRenderer(sim.model, gl.VIDEO_SIZE)
     yield sim, r
     r.close()
 
@@ -83,7 +83,7 @@ def test_vehicle_pixels_differ_from_background(renderer):
     sim, r = renderer
     qpos = sim.data.qpos.copy()
     qpos[:3] = (0.0, 0.0, 1.0)
-    cam = render.ChaseCamera(time_constant_s=0.0).follow(0.0, qpos[:3], 0.0, 0.0)
+    cam = scene.ChaseCamera(time_constant_s=0.0).follow(0.0, qpos[:3], 0.0, 0.0)
     with_vehicle = r.render(qpos, cam)
     away = qpos.copy()
     away[:3] = (0.0, 0.0, 500.0)  # far above the camera's view
@@ -107,37 +107,37 @@ def test_tof_points_and_plane_are_drawn(renderer, cfg):
     leg = LegController(cfg).update(frame, sim.odometry())
     rot = sim.odometry().rotation
     z = sim.tof.zones
-    pts = render.zone_points(leg, z.origin_body_m, qpos[:3], rot)
+    pts = scene.zone_points(leg, z.origin_body_m, qpos[:3], rot)
     assert pts is not None and len(pts.used) + len(pts.rejected) > 30
     # the points lie on the plane below (top face 0.4 m at its centre, 15 deg slope)
     assert np.all(np.abs(pts.used[:, 2] - 0.4) < 0.3)
-    disc = render.plane_disc(leg, qpos[:3], rot)
+    disc = scene.plane_disc(leg, qpos[:3], rot)
     assert disc is not None and disc[1][2] > 0.9
-    cam = render.ChaseCamera(time_constant_s=0.0).follow(0.0, qpos[:3], 0.0, 0.4)
+    cam = scene.ChaseCamera(time_constant_s=0.0).follow(0.0, qpos[:3], 0.0, 0.4)
     plain = r.render(qpos, cam)
-    aided = r.render(qpos, cam, decorate=render.decorate_tof(pts, disc))
+    aided = r.render(qpos, cam, decorate=scene.decorate_tof(pts, disc))
     green = (aided[..., 1].astype(int) - aided[..., 0] > 80) & (aided[..., 1] > 150)
     assert green.sum() > 50 and ((plain[..., 1].astype(int) - plain[..., 0] > 80).sum() < 10)
     assert (np.abs(aided.astype(int) - plain).sum(axis=2) > 30).mean() > 0.02
 
 
 def test_chase_camera_follows_yaw(renderer):
-    cam = render.ChaseCamera(time_constant_s=0.0)
+    cam = scene.ChaseCamera(time_constant_s=0.0)
     c = cam.follow(0.0, np.array([1.0, 2.0, 3.0]), math.radians(90.0), 2.0)
     assert c.azimuth == pytest.approx(90.0 + cam.azimuth_offset_deg)
     assert c.lookat[2] < 3.0 and c.elevation < 0
-    smooth = render.ChaseCamera(time_constant_s=1.0)
+    smooth = scene.ChaseCamera(time_constant_s=1.0)
     smooth.follow(0.0, np.zeros(3), 0.0)
     c = smooth.follow(0.1, np.zeros(3), math.radians(90.0))
     assert smooth.azimuth_offset_deg < c.azimuth < 90.0 + smooth.azimuth_offset_deg
 
 
 def test_gif_when_no_encoder(tmp_path):
-    w = render._GifWriter(tmp_path / render.GIF_NAME, (64, 36), fps=15.0)
+    w = video_files._GifWriter(tmp_path / video_files.GIF_NAME, (64, 36), fps=15.0)
     for k in range(9):
         w.add(np.full((36, 64, 3), 20 * k, dtype=np.uint8))
     w.close()
-    gif = Image.open(tmp_path / render.GIF_NAME)
+    gif = Image.open(tmp_path / video_files.GIF_NAME)
     assert gif.format == "GIF" and gif.n_frames == 3 and gif.size == (32, 18)
 
 
@@ -198,11 +198,11 @@ def test_viewer_follows_the_run_and_stops_when_closed(cfg, monkeypatch):
 
 def test_gl_backend_from_environment(monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
-    assert render.gl_backend() == "osmesa"
+    assert gl.gl_backend() == "osmesa"
     monkeypatch.setenv("MUJOCO_GL", "glx")
-    assert render.gl_backend() == "egl"
+    assert gl.gl_backend() == "egl"
     monkeypatch.delenv("MUJOCO_GL")
-    assert render.gl_backend() == "egl"
+    assert gl.gl_backend() == "egl"
 
 
 def test_rendering_is_not_imported_without_video():
@@ -212,8 +212,8 @@ def test_rendering_is_not_imported_without_video():
     code = (
         "import sys; from qr01.cli import simulate; from qr01.sim import run; "
         "import qr01.log.mcap_log, qr01.log.report; "
-        "bad = [m for m in ('qr01.sim.render', 'OpenGL', 'mujoco.egl', 'mujoco.osmesa') "
-        "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
+        "bad = [m for m in ('qr01.sim.render', 'qr01.sim.gl', 'qr01.sim.scene', 'OpenGL', "
+        "'mujoco.egl', 'mujoco.osmesa') if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)"
     )
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)

@@ -133,8 +133,8 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
     right, 1 otherwise, 2 on bad input, 130 if interrupted (outputs still written)."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from qr01.sim.gl import RenderError
     from qr01.sim.navigation import LocalizationError, check_scenario
-    from qr01.sim.render import RenderError
     from qr01.sim.run import run_mission, sim_time_budget_s
 
     localization = getattr(args, "localization", DEFAULT_LOCALIZATION)

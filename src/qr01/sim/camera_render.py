@@ -6,7 +6,7 @@
 floor shows map.png (:func:`qr01.sim.vision.floor_map`); the inclined planes stay plain. The
 vehicle's own legs and pads are rendered too, so they hide tags as they would.
 
-Rendering needs an OpenGL context (EGL or OSMesa, see :mod:`qr01.sim.render`).
+Rendering needs an OpenGL context (EGL or OSMesa, see :mod:`qr01.sim.gl`).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class CameraRenderer:
         centre, so ``fx == fy`` and ``(cx, cy) == ((W - 1) / 2, (H - 1) / 2)`` are required,
         and no distortion.
     backend : str, optional
-        GL backend (default :func:`qr01.sim.render.gl_backend`).
+        GL backend (default :func:`qr01.sim.gl.gl_backend`).
 
     Raises
     ------
@@ -54,7 +54,7 @@ class CameraRenderer:
     """
 
     def __init__(self, model: mujoco.MjModel, camera: CameraConfig, backend: str | None = None):
-        from qr01.sim.render import OffscreenRenderer
+        from qr01.sim.gl import OffscreenRenderer
 
         why = renderable(camera)
         if why is not None:

@@ -99,7 +99,7 @@ class ViewerFollower(RunObserver):
         """Copy the state into the viewer, draw the aids, keep pace; stop if it was closed."""
         import mujoco
 
-        from qr01.sim.render import LEGEND, decorate_tof, plane_disc, status_lines, zone_points
+        from qr01.sim.scene import LEGEND, decorate_tof, plane_disc, status_lines, zone_points
 
         h = self.handle
         if h is None:
