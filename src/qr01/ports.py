@@ -43,12 +43,14 @@ __all__ = [
     "Odometry",
     "PlaneEstimate",
     "PositionSetpoint",
+    "RecordTruth",
     "RunInfo",
     "RunObserver",
     "ServoSink",
     "ToFFrame",
     "ToFSource",
     "VehicleLink",
+    "VisionRecord",
 ]
 
 #: Status the ULD reports for a zone with no target; used to fill frames that are invalid.
@@ -753,6 +755,69 @@ class Attempt:
         )
 
 
+@dataclass(frozen=True)
+class VisionRecord:
+    """The camera's fix since the last record, when the loop localizes with vision.
+
+    Attributes
+    ----------
+    valid : bool
+        Whether the frame gave a pose.
+    n_tags : int
+        Tags seen in it.
+    time_s : float
+        When the frame was taken (the loop's clock, s).
+    detections : sequence, optional
+        The detector's tag detections (rendered frames only).
+    image : ndarray, shape (h, w), uint8, optional
+        The frame itself, when it is due in the log (rendered frames only).
+    """
+
+    valid: bool
+    n_tags: int
+    time_s: float
+    detections: Sequence[Any] | None = None
+    image: NDArray[np.uint8] | None = None
+
+
+@dataclass(frozen=True)
+class RecordTruth:
+    """What the loop knows at a record beside the node's own messages: the autopilot's armed
+    state and the plane it was told to land on (every loop has these), and what only a
+    simulator knows (None elsewhere).
+
+    Attributes
+    ----------
+    armed : bool
+    plane_slope_deg, plane_aspect_deg : float
+        The target plane as the scenario (or the mission file) gives it; aspect in [0, 360).
+    servo_target_rad : float, optional
+        The servo command as the actuator clipped it.
+    servo_actual_rad, leg_left_rad, leg_right_rad : float, optional
+        The simulated servo and leg joint angles.
+    thrust_n : float, optional
+        Sum of the simulated rotor thrusts (N).
+    pose : Odometry, optional
+        The true state when the node flew on an estimate (world ENU).
+    position_sd_m : tuple of 3 floats, optional
+        The estimate's position standard deviations, world ENU (m).
+    vision : VisionRecord, optional
+        The camera's fix since the last record.
+    """
+
+    armed: bool
+    plane_slope_deg: float
+    plane_aspect_deg: float
+    servo_target_rad: float | None = None
+    servo_actual_rad: float | None = None
+    leg_left_rad: float | None = None
+    leg_right_rad: float | None = None
+    thrust_n: float | None = None
+    pose: Odometry | None = None
+    position_sd_m: tuple[float, float, float] | None = None
+    vision: VisionRecord | None = None
+
+
 _HOOKS = ("on_start", "on_frame", "on_record", "on_finish")
 
 
@@ -762,9 +827,9 @@ class RunObserver:
 
     ``on_start(info)`` once with the :class:`RunInfo`; ``on_frame(t, frame, leg)`` after each
     ToF frame and leg-controller update; ``on_record(t, odom, status, leg, truth)`` at the
-    mission rate, with the :class:`MissionStatus` and ``truth`` a mapping of what only a
-    simulator knows (empty on a real vehicle); ``on_finish(result)`` once. Observers must not
-    change the run: a run with observers equals one without.
+    mission rate, with the :class:`MissionStatus` and the :class:`RecordTruth` (what only
+    the loop knows, the simulator's truth when there is one); ``on_finish(result)`` once.
+    Observers must not change the run: a run with observers equals one without.
 
     A subclass that defines an ``on_*`` method that is not a hook (a misspelt ``on_recrod``
     would never be called) is refused when the class is made.
@@ -791,7 +856,7 @@ class RunObserver:
         odom: Odometry,
         status: MissionStatus,
         leg: LegOutput | None,
-        truth: Mapping[str, Any],
+        truth: RecordTruth,
     ) -> None:
         """A mission tick at ``t`` (s): the odometry the node flew on (world ENU)."""
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import queue
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,7 @@ from qr01.ports import (
     LegOutput,
     MissionStatus,
     Odometry,
+    RecordTruth,
     RunObserver,
     ToFFrame,
     ToFSource,
@@ -191,9 +192,9 @@ class ObserverThread(RunObserver):
         odom: Odometry,
         status: MissionStatus,
         leg: LegOutput | None,
-        truth: Mapping[str, Any],
+        truth: RecordTruth,
     ) -> None:
-        self._put("on_record", (t, odom, status, leg, dict(truth)))
+        self._put("on_record", (t, odom, status, leg, truth))
 
     def on_finish(self, result: Any, timeout_s: float = 30.0) -> None:
         self.queue.put(_Stop())  # blocking: the loop is over, everything queued is written

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from qr01.ports import MissionStatus, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
 from qr01.sim.simulator import Simulator
 
 SIDES = ("left", "right")
@@ -67,7 +67,14 @@ class LoadProbe(RunObserver):
         if info.sim is not None:
             self.attach(info.sim)
 
-    def on_record(self, t: float, odom: Any, status: MissionStatus, leg: Any, extra: Any) -> None:
+    def on_record(
+        self,
+        t: float,
+        odom: Odometry,
+        status: MissionStatus,
+        leg: LegOutput | None,
+        truth: RecordTruth,
+    ) -> None:
         self._phase, self._target = status.phase, status.target_index
 
     # ------------------------------------------------------------------ probe

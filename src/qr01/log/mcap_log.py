@@ -26,11 +26,11 @@ Per ToF frame (``cfg.tof.rate_hz``):
 At the time-series rate (25 Hz):
 
 - ``/odometry`` nav_msgs/Odometry: pose in ``world``, twist in ``base_link``: the truth when
-  the loop knows it (``extra``'s ``true_*``: a simulation flying on an estimate), else the
-  vehicle's odometry.
+  the loop knows it (the record's ``RecordTruth.pose``: a simulation flying on an estimate),
+  else the vehicle's odometry.
 - ``/odometry/estimate`` nav_msgs/Odometry: what the landing node flew on (the estimator's
   output; the truth itself with ``--localization truth``), with the position covariance
-  when ``extra`` has ``est_sd_x/y/z``.
+  when the record has the estimate's ``position_sd_m``.
 - ``/tf`` tf2_msgs/TFMessage: world -> base_link, from ``/odometry``.
 - ``/servo_state`` sensor_msgs/JointState: servo, leg_left, leg_right (actual position and
   velocity, rad, rad/s) and ``servo_target`` (the commanded angle, so that one message holds
@@ -83,7 +83,6 @@ from qr01.log.ros_msgs import (
     PLANE_DISC_M,
     TOF,
     TOPICS,
-    TRUE_KEYS,
     WORLD,
     color,
     header,
@@ -97,7 +96,7 @@ from qr01.log.ros_msgs import (
     vec,
 )
 from qr01.perception.zones import ZoneGeometry
-from qr01.ports import LegOutput, MissionStatus, RunObserver, ToFFrame
+from qr01.ports import LegOutput, MissionStatus, RecordTruth, RunObserver, ToFFrame, VisionRecord
 from qr01.world import PLANE_THICKNESS_M
 
 # ------------------------------------------------------------------ the recorder
@@ -147,6 +146,10 @@ def read_run(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         missing = "the summary" if summary is None else "the time series"
         raise McapReadError(f"{path}: {missing} is not in it (the run did not finish writing)")
     return summary, series
+
+
+def _or(value: float | None, default: float) -> float:
+    return default if value is None else float(value)
 
 
 class McapRecorder(RunObserver):
@@ -330,39 +333,37 @@ class McapRecorder(RunObserver):
         )
 
     # ---------------------------------------------------------------- per record
-    def on_record(self, t: float, odom: Any, status: MissionStatus, leg: Any, extra: Any) -> None:
+    def on_record(
+        self, t: float, odom: Any, status: MissionStatus, leg: Any, truth: RecordTruth
+    ) -> None:
         """Odometry, TF, servo state, mission phase and the legs, at the mission rate.
 
-        ``extra`` may hold the true ``servo_actual``, ``leg_left`` and ``leg_right`` (rad)
-        and the clipped ``servo_target``; without them (a real vehicle) the commanded servo
+        Without the simulator's servo and leg angles (a real vehicle) the commanded servo
         angle stands in and the leg angles are NaN.
         """
         w = odom.angular_velocity_radps
-        est = self._odometry_msg(t, odom.position_m, odom.quat_wxyz, odom.velocity_mps, w, extra)
-        if "true_x" in extra:
-            p, q, v = ([float(extra[f"true_{k}"]) for k in keys] for keys in TRUE_KEYS)
-            truth = self._odometry_msg(t, p, q, v, w, None)
+        sd = truth.position_sd_m
+        est = self._odometry_msg(t, odom.position_m, odom.quat_wxyz, odom.velocity_mps, w, sd)
+        if truth.pose is not None:
+            p = truth.pose
+            true = self._odometry_msg(t, p.position_m, p.quat_wxyz, p.velocity_mps, w, None)
         else:
-            truth = est
-        self._write("/odometry", t, truth)
+            true = est
+        self._write("/odometry", t, true)
         self._write("/odometry/estimate", t, est)
-        pose = truth["pose"]["pose"]
+        pose = true["pose"]["pose"]
         tf = {
             "header": header(t, WORLD),
             "child_frame_id": BASE,
             "transform": {"translation": pose["position"], "rotation": pose["orientation"]},
         }
         self._write("/tf", t, {"transforms": [tf]})
-        if "tag_detections" in extra:
-            self._camera(float(extra.get("camera_time_s", t)), extra)
+        if truth.vision is not None and truth.vision.detections is not None:
+            self._camera(truth.vision)
         command = leg.servo_target_rad if leg is not None else 0.0
-        target = float(extra.get("servo_target", command))
-        servo = float(extra.get("servo_actual", target))
-        pos = [
-            servo,
-            float(extra.get("leg_left", math.nan)),
-            float(extra.get("leg_right", math.nan)),
-        ]
+        target = _or(truth.servo_target_rad, command)
+        servo = _or(truth.servo_actual_rad, target)
+        pos = [servo, _or(truth.leg_left_rad, math.nan), _or(truth.leg_right_rad, math.nan)]
         self._write(
             "/servo_state",
             t,
@@ -378,15 +379,21 @@ class McapRecorder(RunObserver):
         self._write("/vehicle/legs", t, self._legs(t, servo))
 
     def _odometry_msg(
-        self, t: float, p: Any, q: Any, v: Any, w: Any, extra: Any | None
+        self,
+        t: float,
+        p: Any,
+        q: Any,
+        v: Any,
+        w: Any,
+        position_sd_m: tuple[float, float, float] | None,
     ) -> dict[str, Any]:
         """nav_msgs/Odometry: pose in ``world``, twist in ``base_link``; the position
-        covariance from ``extra``'s ``est_sd_x/y/z`` when given."""
+        covariance from the estimate's sds (m) when given."""
         rot = quat_to_matrix(q)
         cov = list(ZERO_COVARIANCE)
-        if extra is not None and "est_sd_x" in extra:
-            for k, key in enumerate(("est_sd_x", "est_sd_y", "est_sd_z")):
-                cov[7 * k] = float(extra[key]) ** 2
+        if position_sd_m is not None:
+            for k, sd in enumerate(position_sd_m):
+                cov[7 * k] = float(sd) ** 2
         return {
             "header": header(t, WORLD),
             "child_frame_id": BASE,
@@ -402,14 +409,14 @@ class McapRecorder(RunObserver):
             },
         }
 
-    def _camera(self, t: float, extra: Any) -> None:
-        """The rendered frame as JPEG and its tag detections."""
+    def _camera(self, vision: VisionRecord) -> None:
+        """The rendered frame as JPEG (when the record carries it) and its tag detections."""
         import cv2
 
-        img = extra.get("camera_image")
-        if img is not None:
+        t = vision.time_s
+        if vision.image is not None:
             quality = [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
-            ok, jpg = cv2.imencode(".jpg", np.asarray(img, np.uint8), quality)
+            ok, jpg = cv2.imencode(".jpg", np.asarray(vision.image, np.uint8), quality)
             if ok:
                 msg = {
                     "header": header(t, CAMERA),
@@ -417,7 +424,7 @@ class McapRecorder(RunObserver):
                     "data": jpg.tobytes(),
                 }
                 self._write("/camera/image_raw/compressed", t, msg)
-        dets = [tag_detection_dict(d) for d in extra.get("tag_detections", [])]
+        dets = [tag_detection_dict(d) for d in vision.detections or ()]
         self._write("/tag_detections", t, {"header": header(t, CAMERA), "detections": dets})
 
     def _legs(self, t: float, servo_rad: float) -> dict[str, Any]:

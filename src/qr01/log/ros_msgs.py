@@ -171,8 +171,6 @@ OPTIONAL_TOPICS: dict[str, tuple[str, bool]] = {
     "/tag_detections": ("apriltag_msgs/msg/AprilTagDetectionArray", False),
 }
 JPEG_QUALITY = 85
-#: ``extra`` keys of the true pose: position, quaternion (w, x, y, z), velocity
-TRUE_KEYS = (("x", "y", "z"), ("qw", "qx", "qy", "qz"), ("vx", "vy", "vz"))
 
 WORLD, BASE, TOF, CAMERA = "world", "base_link", "tof", "camera"
 JOINTS = ("servo", "leg_left", "leg_right")

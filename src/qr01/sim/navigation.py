@@ -28,12 +28,13 @@ Frames: world ENU, body FLU, as the sensors read (no PX4 frames in process).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from qr01.config import VehicleConfig
-from qr01.ports import Odometry
+from qr01.ports import Odometry, RecordTruth, VisionRecord
 from qr01.px4like.estimator import Estimator
 from qr01.sim.rates import Every
 from qr01.sim.sensor_suite import SENSORS
@@ -218,40 +219,27 @@ class Navigation:
         """The estimate for the landing node."""
         return self.estimator.odometry(t)
 
-    def record(self, truth: Odometry) -> dict[str, Any]:
-        """Loop-only values for the logs at a mission tick: the true pose (``true_*``), the
-        estimate's position sds (``est_sd_*``), the vision fix since the last record
-        (``vision_valid``, ``vision_tags``) and, when rendering, its ``camera_image`` and
-        ``tag_detections`` (the image at most at :data:`IMAGE_LOG_HZ`)."""
-        p, v, q = truth.position_m, truth.velocity_mps, truth.quat_wxyz
+    def record(self, base: RecordTruth, truth: Odometry) -> RecordTruth:
+        """``base`` with what only this loop knows at a mission tick: the true pose, the
+        estimate's position sds and the vision fix since the last record (with, when
+        rendering, its tag detections and at most at :data:`IMAGE_LOG_HZ` its image)."""
         sd = self.estimator.position_sd_m
-        out: dict[str, Any] = {
-            "true_x": float(p[0]),
-            "true_y": float(p[1]),
-            "true_z": float(p[2]),
-            "true_vx": float(v[0]),
-            "true_vy": float(v[1]),
-            "true_vz": float(v[2]),
-            "true_yaw": truth.yaw_rad,
-            "true_qw": float(q[0]),
-            "true_qx": float(q[1]),
-            "true_qy": float(q[2]),
-            "true_qz": float(q[3]),
-            "est_sd_x": float(sd[0]),
-            "est_sd_y": float(sd[1]),
-            "est_sd_z": float(sd[2]),
-        }
         fix, self._new_fix = self._new_fix, None
+        vision = None
         if fix is not None:
-            out["vision_valid"] = float(fix.valid)
-            out["vision_tags"] = float(fix.n_tags)
-            if self.mode == "vision-render":
-                out["tag_detections"] = fix.detections
-                out["camera_time_s"] = fix.time_s
-                if fix.image is not None and fix.time_s >= self._next_image_s:
-                    self._next_image_s = fix.time_s + 1.0 / IMAGE_LOG_HZ
-                    out["camera_image"] = fix.image
-        return out
+            image = None
+            rendered = self.mode == "vision-render"
+            if rendered and fix.image is not None and fix.time_s >= self._next_image_s:
+                self._next_image_s = fix.time_s + 1.0 / IMAGE_LOG_HZ
+                image = fix.image
+            detections = fix.detections if rendered else None
+            vision = VisionRecord(fix.valid, fix.n_tags, fix.time_s, detections, image)
+        return replace(
+            base,
+            pose=truth,
+            position_sd_m=(float(sd[0]), float(sd[1]), float(sd[2])),
+            vision=vision,
+        )
 
     def summary(self) -> dict[str, Any]:
         """Counts for the run's summary: vision frames and fixes, fused and rejected samples."""

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from qr01.config import VehicleConfig
-from qr01.ports import MissionStatus, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
 from qr01.sim.px4_estimate import estimate_report
 from qr01.sim.px4_sitl import (
     DEVICES_PORT,
@@ -84,7 +84,14 @@ class _Progress(RunObserver):
     def __init__(self) -> None:
         self.phase, self.target = "", 0
 
-    def on_record(self, t: float, odom: Any, status: MissionStatus, leg: Any, extra: Any) -> None:
+    def on_record(
+        self,
+        t: float,
+        odom: Odometry,
+        status: MissionStatus,
+        leg: LegOutput | None,
+        truth: RecordTruth,
+    ) -> None:
         self.phase, self.target = status.phase, status.target_index + 1
 
 

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput, MissionStatus, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
 from qr01.sim.gl import SNAPSHOT_SIZE, VIDEO_SIZE, OffscreenRenderer
 from qr01.sim.scene import (
     LEGEND,
@@ -158,7 +158,14 @@ class VideoRecorder(RunObserver):
             self._writer.add(rgb)
             self.frames_written += 1
 
-    def on_record(self, t: float, odom: Any, status: MissionStatus, leg: Any, extra: Any) -> None:
+    def on_record(
+        self,
+        t: float,
+        odom: Odometry,
+        status: MissionStatus,
+        leg: LegOutput | None,
+        truth: RecordTruth,
+    ) -> None:
         """Watch the mission phase and take the snapshots at its transitions."""
         phase, plane = status.phase, status.target_index
         before, self._phase, self._plane = self._phase, phase, plane

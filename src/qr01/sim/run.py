@@ -13,7 +13,7 @@ contacts (:mod:`qr01.sim.judge`), not from the controller's belief.
 the estimate of :class:`qr01.sim.navigation.Navigation` (IMU, barometer and GPS or AprilTag
 vision into :class:`qr01.px4like.estimator.Estimator`), stepped at the top of every control
 tick. The judge always sees the truth; the observers get the estimate as the odometry and
-the truth in ``extra`` (``true_*``). Beside the physics, the vehicle's own verdict
+the truth in its :class:`~qr01.ports.RecordTruth`. Beside the physics, the vehicle's own verdict
 (:class:`qr01.log.summary.OnboardJudge`, what ``qr01 fly`` decides from) is kept for every
 landing, so that every simulated run compares the two.
 """
@@ -31,6 +31,7 @@ from qr01.log.summary import LandingOutcome, OnboardJudge, RunResult
 from qr01.ports import (
     Odometry,
     PositionSetpoint,
+    RecordTruth,
     RunInfo,
     RunObserver,
     notify,
@@ -285,18 +286,22 @@ def _on_tick(
     observers: Sequence[RunObserver],
     nav: Navigation | None = None,
 ) -> None:
-    """Record the node's odometry, the truth in ``extra``."""
-    truth = odom if nav is None else sim.odometry()
+    """Record the node's odometry beside the simulator's truth."""
     i = min(out.status.target_index, len(scenario.planes) - 1)
     plane = scenario.planes[i]
-    extra: dict[str, object] = dict(sim.truth())
-    if nav is not None:
-        extra.update(nav.record(truth))
-    extra.update(
-        armed=float(autopilot.armed),
-        true_slope_deg=plane.slope_deg,
-        true_aspect_deg=plane.aspect_deg % 360.0,
+    left, right = sim.leg_angles_rad
+    truth = RecordTruth(
+        armed=autopilot.armed,
+        plane_slope_deg=plane.slope_deg,
+        plane_aspect_deg=plane.aspect_deg % 360.0,
+        servo_target_rad=sim.servo_target_rad,
+        servo_actual_rad=sim.servo_angle_rad,
+        leg_left_rad=left,
+        leg_right_rad=right,
+        thrust_n=float(sum(sim.rotor_thrusts_n)),
     )
-    series.on_record(t, odom, out.status, out.leg, extra)
+    if nav is not None:
+        truth = nav.record(truth, sim.odometry())
+    series.on_record(t, odom, out.status, out.leg, truth)
     if observers:
-        notify(observers, "on_record", t, odom, out.status, out.leg, extra)
+        notify(observers, "on_record", t, odom, out.status, out.leg, truth)

@@ -308,17 +308,6 @@ class Simulator:
         """:class:`~qr01.ports.ServoSink`: the servo target (rad)."""
         self.set_servo_target(servo_rad)
 
-    def truth(self) -> dict[str, float]:
-        """What only the simulator knows, for the time series and logs (rad, N)."""
-        left, right = self.leg_angles_rad
-        return {
-            "servo_target": self.servo_target_rad,
-            "servo_actual": self.servo_angle_rad,
-            "leg_left": left,
-            "leg_right": right,
-            "thrust_n": float(sum(self.rotor_thrusts_n)),
-        }
-
     def vehicle_parts(self) -> list[dict[str, object]]:
         """The body box and the propeller discs as the model has them, for log markers:
         ``name``, ``shape`` ("box" or "cylinder"), ``pos`` (body FLU, m), ``size`` (full

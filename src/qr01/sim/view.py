@@ -16,7 +16,7 @@ from typing import Any
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput, MissionStatus, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
 
 MAX_FRAME_GAP_S = 0.5  # when the viewer cannot keep up, still show a frame this often
 
@@ -95,7 +95,14 @@ class ViewerFollower(RunObserver):
         """Keep the latest frame and controller output for the scene aids."""
         self._frame, self._leg = frame, leg
 
-    def on_record(self, t: float, odom: Any, status: MissionStatus, leg: Any, extra: Any) -> None:
+    def on_record(
+        self,
+        t: float,
+        odom: Odometry,
+        status: MissionStatus,
+        leg: LegOutput | None,
+        truth: RecordTruth,
+    ) -> None:
         """Copy the state into the viewer, draw the aids, keep pace; stop if it was closed."""
         import mujoco
 
