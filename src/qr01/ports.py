@@ -29,7 +29,7 @@ import signal
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, Protocol, TypeVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -630,8 +630,9 @@ class RunInfo:
     vehicle_parts : list of dict
         Body and propeller shapes for log markers (see
         :meth:`qr01.sim.simulator.Simulator.vehicle_parts`); empty on a real vehicle.
-    sim : Simulator or None
-        The simulator, for observers that render it (video); None on a real vehicle.
+
+    An observer that needs the simulator itself (to render it) is a
+    :class:`qr01.sim.sim_world.SimObserver`: the port carries no simulator.
     """
 
     time_s: float
@@ -639,7 +640,6 @@ class RunInfo:
     seed: int
     planes: Sequence[Any]
     vehicle_parts: list[dict[str, object]]
-    sim: Any | None = None
 
 
 @dataclass(frozen=True)
@@ -818,9 +818,6 @@ class RecordTruth:
     vision: VisionRecord | None = None
 
 
-_HOOKS = ("on_start", "on_frame", "on_record", "on_finish")
-
-
 class RunObserver:
     """Base class of everything that watches a run (MCAP, time series, video, viewer): the
     hooks do nothing; a subclass overrides the ones it needs.
@@ -835,13 +832,16 @@ class RunObserver:
     would never be called) is refused when the class is made.
     """
 
+    #: the hook names; a subclass that adds hooks (``SimObserver``) extends it
+    hooks: ClassVar[tuple[str, ...]] = ("on_start", "on_frame", "on_record", "on_finish")
+
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        unknown = [n for n in vars(cls) if n.startswith("on_") and n not in _HOOKS]
+        unknown = [n for n in vars(cls) if n.startswith("on_") and n not in cls.hooks]
         if unknown:
             raise TypeError(
-                f"{cls.__name__} defines {', '.join(unknown)}: not a RunObserver hook "
-                f"({', '.join(_HOOKS)})"
+                f"{cls.__name__} defines {', '.join(unknown)}: not a {cls.__mro__[1].__name__} "
+                f"hook ({', '.join(cls.hooks)})"
             )
 
     def on_start(self, info: RunInfo) -> None:

@@ -6,17 +6,17 @@ from __future__ import annotations
 import math
 
 from qr01.config import override
-from qr01.ports import RunObserver
 from qr01.sim.run import run_mission
+from qr01.sim.sim_world import SimObserver
 from qr01.world import Scenario, parse_planes
 
 
-class _Kick(RunObserver):
+class _Kick(SimObserver):
     """An observer that makes the free joint's velocity absurd once, at the start: MuJoCo
     then resets the state (and its clock), which before left the loop running for ever."""
 
-    def on_start(self, info):
-        info.sim.data.qvel[:6] = 1e12  # beyond MuJoCo's mjMAXVAL (1e10)
+    def on_simulator(self, sim):
+        sim.data.qvel[:6] = 1e12  # beyond MuJoCo's mjMAXVAL (1e10)
 
 
 def test_unstable_physics_ends_the_run_with_the_reason(cfg):

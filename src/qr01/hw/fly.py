@@ -107,7 +107,7 @@ def fly(
     source: ToFSource = reader if reader is not None else tof
     writer = ObserverThread(observers, cfg.mission.log_queue_max) if threads else None
     obs: Sequence[RunObserver] = [writer] if writer is not None else observers
-    notify(obs, "on_start", RunInfo(0.0, "hardware", seed, planes, [], None))
+    notify(obs, "on_start", RunInfo(0.0, "hardware", seed, planes, []))
     aborted, interrupted = None, False
     next_fix_s = 0.0
     last_frame_s = 0.0

@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth
+from qr01.sim.sim_world import SimObserver
 from qr01.sim.simulator import Simulator
 
 SIDES = ("left", "right")
@@ -50,11 +50,11 @@ class StepLoads:
     target: list[int] = field(default_factory=list)
 
 
-class LoadProbe(RunObserver):
+class LoadProbe(SimObserver):
     """Reads the gear's loads after every physics step (``Simulator.step_probe``).
 
-    Also a :class:`~qr01.ports.RunObserver`: ``on_start`` attaches it to the run's simulator,
-    ``on_record`` keeps the mission's phase and target for the steps that follow.
+    Also a :class:`~qr01.sim.sim_world.SimObserver`: ``on_simulator`` attaches it to the run's
+    simulator, ``on_record`` keeps the mission's phase and target for the steps that follow.
     """
 
     def __init__(self) -> None:
@@ -63,9 +63,8 @@ class LoadProbe(RunObserver):
         self._sim: Simulator | None = None
 
     # ------------------------------------------------------------------ observer
-    def on_start(self, info: Any) -> None:
-        if info.sim is not None:
-            self.attach(info.sim)
+    def on_simulator(self, sim: Simulator) -> None:
+        self.attach(sim)
 
     def on_record(
         self,

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunInfo
 from qr01.sim.gl import SNAPSHOT_SIZE, VIDEO_SIZE, OffscreenRenderer
 from qr01.sim.scene import (
     LEGEND,
@@ -35,6 +35,8 @@ from qr01.sim.scene import (
     status_lines,
     zone_points,
 )
+from qr01.sim.sim_world import SimObserver
+from qr01.sim.simulator import Simulator
 from qr01.sim.video_files import save_png, video_writer
 
 #: snapshot name -> the mission phase whose start it shows ("rest" is taken at its end)
@@ -81,7 +83,7 @@ class _Moment:
     plane: int
 
 
-class VideoRecorder(RunObserver):
+class VideoRecorder(SimObserver):
     """Run observer that renders ``landing.mp4`` (or ``landing.gif``) and phase snapshots.
 
     Parameters
@@ -133,13 +135,19 @@ class VideoRecorder(RunObserver):
         self._leg: LegOutput | None = None
         self._rest: _Moment | None = None
         self._ground = 0.0
+        self._sim: Simulator | None = None
 
     # ---------------------------------------------------------------- callbacks
-    def on_start(self, info: Any) -> None:
+    def on_simulator(self, sim: Simulator) -> None:
+        self._sim = sim
+
+    def on_start(self, info: RunInfo) -> None:
         """Create the GL context and the video file."""
         t0 = time.perf_counter()
         self.out.mkdir(parents=True, exist_ok=True)
-        sim = self._sim = info.sim
+        sim = self._sim
+        if sim is None:
+            raise RuntimeError("the video records a simulation: no on_simulator came")
         self._zones = sim.tof.zones
         self._n_planes = len(info.planes)
         self._renderer = OffscreenRenderer(sim.model, SNAPSHOT_SIZE)
@@ -195,6 +203,7 @@ class VideoRecorder(RunObserver):
 
     # ---------------------------------------------------------------- pictures
     def _moment(self, t: float) -> _Moment:
+        assert self._sim is not None  # on_start refused to start without it
         qpos = self._sim.data.qpos.copy()
         return _Moment(t, qpos, self._frame, self._leg, self._phase, self._plane)
 

@@ -40,7 +40,7 @@ from qr01.ports import (
 from qr01.px4like.autopilot import Autopilot, Mode
 from qr01.sim.model import GearMode
 from qr01.sim.navigation import MODE_SENSORS, Navigation, check_mode
-from qr01.sim.sim_world import SimWorld
+from qr01.sim.sim_world import SimWorld, notify_simulator
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
 
@@ -150,7 +150,8 @@ def run_mission(
     split = {"physics": 0.0, "sensing": 0.0, "control": 0.0}
     if nav is not None:
         split["estimation"] = 0.0
-    info = RunInfo(sim.time_s, sim.gear, scenario.seed, scenario.planes, sim.vehicle_parts(), sim)
+    info = RunInfo(sim.time_s, sim.gear, scenario.seed, scenario.planes, sim.vehicle_parts())
+    notify_simulator(observers, sim)
     notify(observers, "on_start", info)
     wall0 = time.perf_counter()
     interrupted, aborted = False, None

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
-from qr01.ports import Odometry, ToFFrame
+from qr01.ports import Odometry, RunObserver, ToFFrame
 from qr01.sim.judge import PhysicsJudge
 from qr01.sim.model import FloorTexture, GearMode
 from qr01.sim.rates import Every, sim_time_us
@@ -35,7 +35,27 @@ from qr01.sim.sensor_suite import SensorSample, SensorSuite
 from qr01.sim.simulator import Simulator
 from qr01.world import Scenario
 
-__all__ = ["SimWorld"]
+__all__ = ["SimObserver", "SimWorld", "notify_simulator"]
+
+
+class SimObserver(RunObserver):
+    """A run observer that also sees the simulator: the video, the live viewer and the load
+    probe render or read MuJoCo itself. ``on_simulator(sim)`` comes once, before
+    ``on_start``, from the loops that have one; the port (:class:`qr01.ports.RunInfo`)
+    carries no simulator, so the same observer list serves a real flight. Read only: an
+    observer must not change the run."""
+
+    hooks = (*RunObserver.hooks, "on_simulator")
+
+    def on_simulator(self, sim: Simulator) -> None:
+        """The run's simulator (MuJoCo model and data, the ToF's zones), before the start."""
+
+
+def notify_simulator(observers: Sequence[RunObserver], sim: Simulator) -> None:
+    """Hand ``sim`` to every :class:`SimObserver` among ``observers``."""
+    for ob in observers:
+        if isinstance(ob, SimObserver):
+            ob.on_simulator(sim)
 
 
 class SimWorld:

@@ -16,7 +16,9 @@ from typing import Any
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
+from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunInfo
+from qr01.sim.sim_world import SimObserver
+from qr01.sim.simulator import Simulator
 
 MAX_FRAME_GAP_S = 0.5  # when the viewer cannot keep up, still show a frame this often
 
@@ -30,7 +32,7 @@ def display_available() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-class ViewerFollower(RunObserver):
+class ViewerFollower(SimObserver):
     """Run observer that mirrors the simulation into MuJoCo's passive viewer.
 
     Parameters
@@ -60,8 +62,12 @@ class ViewerFollower(RunObserver):
         self._frame: ToFFrame | None = None
         self._leg: LegOutput | None = None
         self.handle: Any = None
+        self._sim: Simulator | None = None
 
-    def on_start(self, info: Any) -> None:
+    def on_simulator(self, sim: Simulator) -> None:
+        self._sim = sim
+
+    def on_start(self, info: RunInfo) -> None:
         """Open the viewer on a copy of the model, camera tracking the vehicle."""
         import mujoco
 
@@ -69,8 +75,10 @@ class ViewerFollower(RunObserver):
             import mujoco.viewer
 
             self._launch = mujoco.viewer.launch_passive
-        sim = info.sim
-        self._sim, self._zones = sim, sim.tof.zones
+        sim = self._sim
+        if sim is None:
+            raise RuntimeError("the viewer follows a simulation: no on_simulator came")
+        self._zones = sim.tof.zones
         self._n_planes = len(info.planes)
         self.model = copy.copy(sim.model)
         self.data = mujoco.MjData(self.model)
@@ -129,6 +137,7 @@ class ViewerFollower(RunObserver):
             self._leg,
             points,
         )
+        assert self._sim is not None  # on_start refused to start without it
         with h.lock():
             self.data.qpos[:] = self._sim.data.qpos
             self.data.time = t
