@@ -10,6 +10,20 @@ from qr01.sim import px4_params as pp
 from qr01.sim.battery import Battery
 
 
+@pytest.fixture
+def px4_build_params():
+    """PX4's parameters.json beside the QR01_PX4_BIN build (skip without one)."""
+    import json
+    import os
+    from pathlib import Path
+
+    b = os.environ.get("QR01_PX4_BIN")
+    path = Path(b).resolve().parents[1] / "parameters.json" if b else None
+    if path is None or not path.is_file():
+        pytest.skip("needs QR01_PX4_BIN (a PX4 SITL build with its parameters.json)")
+    return json.loads(path.read_text())
+
+
 def test_every_parameter_is_a_px4_name_backed_by_the_config(cfg):
     assert len({p.name for p in pp.PARAMS}) == len(pp.PARAMS)
     for p in pp.PARAMS:
@@ -42,3 +56,48 @@ def test_3s_pack_from_full_to_empty():
     assert b.remaining == 0.0 and b.voltage_v == pytest.approx(9.6)
     b.step(math.nan, 1.0)
     assert math.isfinite(b.voltage_v)
+
+
+def test_the_table_is_the_schemas_and_its_ranges_are_the_configs(cfg):
+    """PARAMS is generated from the schema's ``px4(...)`` annotations: each parameter's range
+    is exactly what a PARAM_SET may reach (the bound itself where the field's bound is
+    closed, never beyond), and docs/onboard.md lists the same names."""
+    from pathlib import Path
+
+    names = [p.name for p in pp.params_from_schema()]
+    assert names == [p.name for p in pp.PARAMS[: len(names)]]
+    assert {p.name for p in pp.FIXED}.isdisjoint(names)
+    for p in pp.PARAMS:
+        if p.read_only or p.type != "REAL32":
+            continue
+        assert math.isfinite(p.minimum)
+        if math.isfinite(p.maximum):
+            assert pp.with_value(cfg, p, p.maximum * 1.001 + 1e-3) is None, p.name
+        assert pp.with_value(cfg, p, p.minimum - 1e-3) is None, p.name
+    doc = (Path(__file__).parents[2] / "docs" / "onboard.md").read_text()
+    table = doc[doc.index("| PX4 parameter |") :].split("\n\n")[0]
+    documented = {w.strip("`,*") for w in table.replace("|", " ").split() if w.isupper()}
+    documented |= {f"MPC_XY_VEL{s}" for s in ("_I_ACC", "_D_ACC")} | {
+        f"MPC_Z_VEL{s}" for s in ("_I_ACC", "_D_ACC")
+    }  # the table abbreviates these two rows as "_I_ACC, _D_ACC"
+    served = {p.name for p in pp.PARAMS}
+    assert served - documented == set() and documented & served == served
+
+
+def test_qr01_config_prints_the_generated_table(capsys):
+    from qr01.cli import main
+
+    assert main(["config", "--px4-params"]) == 0
+    out = capsys.readouterr().out
+    for p in pp.PARAMS:
+        assert p.name in out
+    assert "flight.att_p_per_s[1]" in out and "LNDMC_TRIG_TIME" not in out
+
+
+def test_every_served_name_is_a_parameter_of_the_px4_tested(px4_build_params):
+    """Against PX4's own parameter metadata (``parameters.json`` of the build in
+    QR01_PX4_BIN): every name QR01 serves or sets exists in that PX4 with the same type."""
+    px4 = {p["name"]: p for p in px4_build_params["parameters"]}
+    for p in pp.PARAMS:
+        assert p.name in px4, f"{p.name} is not a parameter of this PX4"
+        assert px4[p.name]["type"] == {"REAL32": "Float", "INT32": "Int32"}[p.type], p.name

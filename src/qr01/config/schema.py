@@ -36,6 +36,13 @@ def _is_numeric(ann: Any) -> bool:
     return bool(leaves) and all(_is_numeric(a) for a in leaves)
 
 
+def px4(*names: str, unit: str, kind: str = "REAL32") -> dict[str, Any]:
+    """``json_schema_extra`` of a field that *is* a PX4 parameter (one name per component of a
+    vector): :mod:`qr01.sim.px4_params` generates its table (name, type, unit, range, default)
+    from these, as PX4's ``module.yaml`` declares its own. ``kind``: MAV_PARAM_TYPE."""
+    return {"px4": {"names": list(names), "unit": unit, "type": kind}}
+
+
 class _Section(BaseModel):
     # Unknown keys are errors: a typo in a TOML file must not silently fall back to a default.
     # allow_inf_nan=False also refuses what only becomes NaN on coercion ("nan", "-inf").
@@ -506,22 +513,43 @@ class AutopilotConfig(_Section):
 
     control_hz: float = Field(250.0, ge=50.0, le=2000.0, description="Attitude/rate loop.")
     position_hz: float = Field(50.0, ge=5.0, le=500.0, description="Position/velocity loop.")
-    offboard_loss_timeout_s: float = Field(1.0, gt=0.0, le=60.0, description="COM_OF_LOSS_T.")
+    offboard_loss_timeout_s: float = Field(
+        1.0, gt=0.0, le=60.0, json_schema_extra=px4("COM_OF_LOSS_T", unit="s")
+    )
     offboard_min_rate_hz: float = Field(2.0, gt=0.0, le=100.0, description="PX4: > 2 Hz.")
-    land_z_vel_max_mps: float = Field(0.25, gt=0.0, le=5.0, description="LNDMC_Z_VEL_MAX.")
-    land_xy_vel_max_mps: float = Field(1.5, gt=0.0, le=10.0, description="LNDMC_XY_VEL_MAX.")
-    land_rot_max_dps: float = Field(20.0, gt=0.0, le=360.0, description="LNDMC_ROT_MAX.")
+    land_z_vel_max_mps: float = Field(
+        0.25, gt=0.0, le=5.0, json_schema_extra=px4("LNDMC_Z_VEL_MAX", unit="m/s")
+    )
+    land_xy_vel_max_mps: float = Field(
+        1.5, gt=0.0, le=10.0, json_schema_extra=px4("LNDMC_XY_VEL_MAX", unit="m/s")
+    )
+    land_rot_max_dps: float = Field(
+        20.0, gt=0.0, le=360.0, json_schema_extra=px4("LNDMC_ROT_MAX", unit="deg/s")
+    )
     land_thrust_frac: float = Field(
         0.3, gt=0.0, le=1.0, description="Collective below this fraction of hover: landed."
     )
-    land_time_s: float = Field(1.0, ge=0.0, le=10.0, description="Conditions must hold this long.")
+    land_time_s: float = Field(
+        1.0,
+        ge=0.0,
+        le=10.0,
+        description="Conditions must hold this long (s). Not a PX4 parameter: PX4 main's "
+        "multicopter land detector passes ground contact, maybe landed and landed a third of "
+        "a fixed 1 s each (3 s with a range sensor that sees no ground; "
+        "MulticopterLandDetector.cpp). LNDMC_TRIG_TIME no longer exists.",
+    )
     offboard_loss_action: Literal["return", "hold", "land"] = Field(
         "return",
         description="What the autopilot does when the offboard stream stops for "
         "offboard_loss_timeout_s (COM_OBL_RC_ACT; PX4's default without RC ends in Return).",
+        json_schema_extra=px4("COM_OBL_RC_ACT", unit="enum", kind="INT32"),
     )
     return_altitude_m: float = Field(
-        5.0, gt=0.0, le=100.0, description="RTL_RETURN_ALT: climb to this before returning (m)."
+        5.0,
+        gt=0.0,
+        le=100.0,
+        description="RTL_RETURN_ALT: climb to this before returning (m).",
+        json_schema_extra=px4("RTL_RETURN_ALT", unit="m"),
     )
 
 
@@ -533,28 +561,61 @@ class FlightConfig(_Section):
     angular acceleration (rad/s^2 per rad/s) and multiplied by the inertia.
     """
 
-    pos_xy_p_per_s: float = Field(0.95, gt=0.0, le=10.0, description="MPC_XY_P.")
-    pos_z_p_per_s: float = Field(1.0, gt=0.0, le=10.0, description="MPC_Z_P.")
-    vel_xy_p_per_s: float = Field(1.8, gt=0.0, le=20.0, description="MPC_XY_VEL_P_ACC.")
-    vel_xy_i_per_s2: float = Field(0.4, ge=0.0, le=20.0, description="MPC_XY_VEL_I_ACC.")
-    vel_xy_d: float = Field(0.2, ge=0.0, le=2.0, description="MPC_XY_VEL_D_ACC.")
-    vel_z_p_per_s: float = Field(4.0, gt=0.0, le=30.0, description="MPC_Z_VEL_P_ACC.")
-    vel_z_i_per_s2: float = Field(2.0, ge=0.0, le=30.0, description="MPC_Z_VEL_I_ACC.")
-    vel_z_d: float = Field(0.0, ge=0.0, le=2.0, description="MPC_Z_VEL_D_ACC.")
+    pos_xy_p_per_s: float = Field(
+        0.95, gt=0.0, le=10.0, json_schema_extra=px4("MPC_XY_P", unit="1/s")
+    )
+    pos_z_p_per_s: float = Field(1.0, gt=0.0, le=10.0, json_schema_extra=px4("MPC_Z_P", unit="1/s"))
+    vel_xy_p_per_s: float = Field(
+        1.8, gt=0.0, le=20.0, json_schema_extra=px4("MPC_XY_VEL_P_ACC", unit="1/s")
+    )
+    vel_xy_i_per_s2: float = Field(
+        0.4, ge=0.0, le=20.0, json_schema_extra=px4("MPC_XY_VEL_I_ACC", unit="1/s^2")
+    )
+    vel_xy_d: float = Field(
+        0.2, ge=0.0, le=2.0, json_schema_extra=px4("MPC_XY_VEL_D_ACC", unit="-")
+    )
+    vel_z_p_per_s: float = Field(
+        4.0, gt=0.0, le=30.0, json_schema_extra=px4("MPC_Z_VEL_P_ACC", unit="1/s")
+    )
+    vel_z_i_per_s2: float = Field(
+        2.0, ge=0.0, le=30.0, json_schema_extra=px4("MPC_Z_VEL_I_ACC", unit="1/s^2")
+    )
+    vel_z_d: float = Field(0.0, ge=0.0, le=2.0, json_schema_extra=px4("MPC_Z_VEL_D_ACC", unit="-"))
     vel_xy_max_mps: float = Field(
-        3.0, gt=0.0, le=20.0, description="MPC_XY_VEL_MAX (PX4 12; indoors-sized)."
+        3.0,
+        gt=0.0,
+        le=20.0,
+        description="MPC_XY_VEL_MAX (PX4 12; indoors-sized).",
+        json_schema_extra=px4("MPC_XY_VEL_MAX", unit="m/s"),
     )
-    vel_up_max_mps: float = Field(3.0, gt=0.0, le=20.0, description="MPC_Z_VEL_MAX_UP.")
-    vel_down_max_mps: float = Field(1.5, gt=0.0, le=20.0, description="MPC_Z_VEL_MAX_DN.")
-    tilt_max_deg: float = Field(45.0, gt=0.0, le=89.0, description="MPC_TILTMAX_AIR.")
-    thrust_min_frac: float = Field(0.08, ge=0.0, lt=1.0, description="MPC_THR_MIN.")
-    thrust_max_frac: float = Field(1.0, gt=0.0, le=1.0, description="MPC_THR_MAX.")
-    att_p_per_s: Vec3 = Field((6.5, 6.5, 2.8), description="MC_ROLL_P, MC_PITCH_P, MC_YAW_P.")
-    yaw_weight: float = Field(0.4, gt=0.0, le=1.0, description="MC_YAW_WEIGHT.")
+    vel_up_max_mps: float = Field(
+        3.0, gt=0.0, le=20.0, json_schema_extra=px4("MPC_Z_VEL_MAX_UP", unit="m/s")
+    )
+    vel_down_max_mps: float = Field(
+        1.5, gt=0.0, le=20.0, json_schema_extra=px4("MPC_Z_VEL_MAX_DN", unit="m/s")
+    )
+    tilt_max_deg: float = Field(
+        45.0, gt=0.0, le=89.0, json_schema_extra=px4("MPC_TILTMAX_AIR", unit="deg")
+    )
+    thrust_min_frac: float = Field(
+        0.08, ge=0.0, lt=1.0, json_schema_extra=px4("MPC_THR_MIN", unit="norm")
+    )
+    thrust_max_frac: float = Field(
+        1.0, gt=0.0, le=1.0, json_schema_extra=px4("MPC_THR_MAX", unit="norm")
+    )
+    att_p_per_s: Vec3 = Field(
+        (6.5, 6.5, 2.8), json_schema_extra=px4("MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", unit="1/s")
+    )
+    yaw_weight: float = Field(0.4, gt=0.0, le=1.0, json_schema_extra=px4("MC_YAW_WEIGHT", unit="-"))
     rate_max_dps: Vec3 = Field(
-        (220.0, 220.0, 200.0), description="MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX."
+        (220.0, 220.0, 200.0),
+        json_schema_extra=px4(
+            "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX", unit="deg/s"
+        ),
     )
-    yaw_rate_auto_max_dps: float = Field(45.0, gt=0.0, le=360.0, description="MPC_YAWRAUTO_MAX.")
+    yaw_rate_auto_max_dps: float = Field(
+        45.0, gt=0.0, le=360.0, json_schema_extra=px4("MPC_YAWRAUTO_MAX", unit="deg/s")
+    )
     rate_p_per_s: Vec3 = Field((20.0, 20.0, 8.0), description="Rate P (rad/s^2 per rad/s).")
     rate_i_per_s2: Vec3 = Field((10.0, 10.0, 4.0), description="Rate I (rad/s^2 per rad).")
     rate_d: Vec3 = Field((0.15, 0.15, 0.0), description="Rate D (rad/s^2 per rad/s^2).")
@@ -593,7 +654,11 @@ class ServeConfig(_Section):
         2, ge=1, le=3, description="COMMAND_ACKs per DO_SET_MODE (PX4 sends two)."
     )
     takeoff_alt_m: float = Field(
-        2.5, gt=0.0, le=100.0, description="MIS_TAKEOFF_ALT: NAV_TAKEOFF's height (m)."
+        2.5,
+        gt=0.0,
+        le=100.0,
+        description="MIS_TAKEOFF_ALT: NAV_TAKEOFF's height (m).",
+        json_schema_extra=px4("MIS_TAKEOFF_ALT", unit="m"),
     )
     client_lost_s: int = Field(
         10,
@@ -602,6 +667,7 @@ class ServeConfig(_Section):
         description="COM_DL_LOSS_T: no MAVLink from the client for this long (s) counts as "
         "datalink lost; the session then ends once the vehicle is disarmed (NAV_DLL_ACT 0: the "
         "vehicle itself does nothing; offboard loss already applied).",
+        json_schema_extra=px4("COM_DL_LOSS_T", unit="s", kind="INT32"),
     )
     battery_capacity_mah: float = Field(
         1500.0, gt=0.0, le=20000.0, description="Simulated 3S pack (mAh; thesis 2.1.8: 3S)."

@@ -1,10 +1,13 @@
-"""PX4 parameters that ``qr01 sim serve`` serves: PX4's names, types and units, each mapped onto
-the config field the simulated autopilot really uses.
+"""PX4 parameters that ``qr01 sim serve`` serves and the PX4 airframe sets: PX4's names, types,
+units and ranges, each the config field the simulated autopilot really uses.
 
-One table, :data:`PARAMS`, next to the field names of :class:`~qr01.config.schema.FlightConfig`,
-:class:`~qr01.config.schema.AutopilotConfig` and :class:`~qr01.config.schema.ServeConfig`. A
-PARAM_SET goes through the config's own validation, so a value the config refuses is refused
-here (the parameter keeps its value, as PX4 answers with the value it holds).
+One table, :data:`PARAMS`, generated from the schema: a field of
+:class:`~qr01.config.VehicleConfig` that is a PX4 parameter says so in its
+``json_schema_extra`` (:func:`qr01.config.schema.px4`: name, unit, MAV_PARAM_TYPE), and its
+range and default are the field's own, as PX4's ``module.yaml`` declares a parameter once for
+its code and its docs. Four served values are not configuration (:data:`FIXED`). A PARAM_SET
+goes through the config's own validation, so a value the config refuses is refused here (the
+parameter keeps its value, as PX4 answers with the value it holds).
 
 Not served: PX4's rate-loop gains (MC_ROLLRATE_P, ...) act on a normalised torque whose scale
 PX4's airframe sets; QR01's rate loop is written in angular acceleration, so a PX4 value would
@@ -18,7 +21,9 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from pydantic import ValidationError
+import annotated_types
+from pydantic import BaseModel, ValidationError
+from pydantic.fields import FieldInfo
 
 from qr01.config import VehicleConfig
 
@@ -47,6 +52,8 @@ class Px4Param:
         Component of a vector field (e.g. MC_PITCH_P is ``flight.att_p_per_s[1]``).
     read_only : bool
         Served, but a PARAM_SET is answered with the value held.
+    minimum, maximum : float
+        The field's range (open or closed as the field says; -inf/inf when it has none).
     """
 
     name: str
@@ -56,43 +63,12 @@ class Px4Param:
     field: str
     index: int | None = None
     read_only: bool = False
+    minimum: float = -math.inf
+    maximum: float = math.inf
 
 
-PARAMS: tuple[Px4Param, ...] = (
-    # position and velocity loops (mc_pos_control)
-    Px4Param("MPC_XY_P", "REAL32", "1/s", "flight", "pos_xy_p_per_s"),
-    Px4Param("MPC_Z_P", "REAL32", "1/s", "flight", "pos_z_p_per_s"),
-    Px4Param("MPC_XY_VEL_P_ACC", "REAL32", "1/s", "flight", "vel_xy_p_per_s"),
-    Px4Param("MPC_XY_VEL_I_ACC", "REAL32", "1/s^2", "flight", "vel_xy_i_per_s2"),
-    Px4Param("MPC_XY_VEL_D_ACC", "REAL32", "-", "flight", "vel_xy_d"),
-    Px4Param("MPC_Z_VEL_P_ACC", "REAL32", "1/s", "flight", "vel_z_p_per_s"),
-    Px4Param("MPC_Z_VEL_I_ACC", "REAL32", "1/s^2", "flight", "vel_z_i_per_s2"),
-    Px4Param("MPC_Z_VEL_D_ACC", "REAL32", "-", "flight", "vel_z_d"),
-    Px4Param("MPC_XY_VEL_MAX", "REAL32", "m/s", "flight", "vel_xy_max_mps"),
-    Px4Param("MPC_Z_VEL_MAX_UP", "REAL32", "m/s", "flight", "vel_up_max_mps"),
-    Px4Param("MPC_Z_VEL_MAX_DN", "REAL32", "m/s", "flight", "vel_down_max_mps"),
-    Px4Param("MPC_TILTMAX_AIR", "REAL32", "deg", "flight", "tilt_max_deg"),
-    Px4Param("MPC_THR_MIN", "REAL32", "norm", "flight", "thrust_min_frac"),
-    Px4Param("MPC_THR_MAX", "REAL32", "norm", "flight", "thrust_max_frac"),
-    Px4Param("MPC_YAWRAUTO_MAX", "REAL32", "deg/s", "flight", "yaw_rate_auto_max_dps"),
-    # attitude loop (mc_att_control)
-    Px4Param("MC_ROLL_P", "REAL32", "1/s", "flight", "att_p_per_s", 0),
-    Px4Param("MC_PITCH_P", "REAL32", "1/s", "flight", "att_p_per_s", 1),
-    Px4Param("MC_YAW_P", "REAL32", "1/s", "flight", "att_p_per_s", 2),
-    Px4Param("MC_YAW_WEIGHT", "REAL32", "-", "flight", "yaw_weight"),
-    Px4Param("MC_ROLLRATE_MAX", "REAL32", "deg/s", "flight", "rate_max_dps", 0),
-    Px4Param("MC_PITCHRATE_MAX", "REAL32", "deg/s", "flight", "rate_max_dps", 1),
-    Px4Param("MC_YAWRATE_MAX", "REAL32", "deg/s", "flight", "rate_max_dps", 2),
-    # commander, land detector, navigator
-    Px4Param("COM_OF_LOSS_T", "REAL32", "s", "autopilot", "offboard_loss_timeout_s"),
-    Px4Param("COM_OBL_RC_ACT", "INT32", "enum", "autopilot", "offboard_loss_action"),
-    Px4Param("LNDMC_Z_VEL_MAX", "REAL32", "m/s", "autopilot", "land_z_vel_max_mps"),
-    Px4Param("LNDMC_XY_VEL_MAX", "REAL32", "m/s", "autopilot", "land_xy_vel_max_mps"),
-    Px4Param("LNDMC_ROT_MAX", "REAL32", "deg/s", "autopilot", "land_rot_max_dps"),
-    Px4Param("LNDMC_TRIG_TIME", "REAL32", "s", "autopilot", "land_time_s"),
-    Px4Param("RTL_RETURN_ALT", "REAL32", "m", "autopilot", "return_altitude_m"),
-    Px4Param("MIS_TAKEOFF_ALT", "REAL32", "m", "serve", "takeoff_alt_m"),
-    Px4Param("COM_DL_LOSS_T", "INT32", "s", "serve", "client_lost_s"),
+#: Served values that are not configuration: what the stand-in is, or what the model gives.
+FIXED: tuple[Px4Param, ...] = (
     Px4Param("NAV_DLL_ACT", "INT32", "enum", "serve", "datalink_loss_action", read_only=True),
     # bit 2 (4): offboard needs no RC link, as the stand-in has none (qr01 doctor asks for it)
     Px4Param("COM_RCL_EXCEPT", "INT32", "bitmask", "serve", "rc_loss_exceptions", read_only=True),
@@ -100,6 +76,47 @@ PARAMS: tuple[Px4Param, ...] = (
     # what this model needs to hover (4:1 thrust to weight: a client's 0.7 climbs away)
     Px4Param("MPC_THR_HOVER", "REAL32", "norm", "derived", "hover_thrust", read_only=True),
 )
+
+
+def _range(info: FieldInfo) -> tuple[float, float]:
+    """A field's bounds from its constraints (vector fields: components >= 0)."""
+    lo, hi = -math.inf, math.inf
+    for c in info.metadata:
+        if isinstance(c, annotated_types.Ge | annotated_types.Gt):
+            lo = float(c.ge if isinstance(c, annotated_types.Ge) else c.gt)  # type: ignore[arg-type]
+        elif isinstance(c, annotated_types.Le | annotated_types.Lt):
+            hi = float(c.le if isinstance(c, annotated_types.Le) else c.lt)  # type: ignore[arg-type]
+    return lo, hi
+
+
+def params_from_schema(model: type[BaseModel] = VehicleConfig) -> tuple[Px4Param, ...]:
+    """Every field of ``model``'s sections that declares PX4 parameters, in schema order."""
+    out: list[Px4Param] = []
+    for section, sec_info in model.model_fields.items():
+        sec_model = sec_info.annotation
+        if not (isinstance(sec_model, type) and issubclass(sec_model, BaseModel)):
+            continue
+        for name, info in sec_model.model_fields.items():
+            extra = info.json_schema_extra
+            spec = extra.get("px4") if isinstance(extra, dict) else None
+            if not isinstance(spec, dict):
+                continue
+            names = list(spec["names"])  # type: ignore[arg-type]
+            lo, hi = _range(info)
+            if len(names) > 1:
+                lo = max(lo, 0.0)  # the vector validators: every component finite and >= 0
+            for i, px4_name in enumerate(names):
+                index = i if len(names) > 1 else None
+                out.append(
+                    Px4Param(
+                        str(px4_name), spec["type"], str(spec["unit"]), section, name, index,
+                        minimum=lo, maximum=hi,
+                    )
+                )  # fmt: skip
+    return tuple(out)
+
+
+PARAMS: tuple[Px4Param, ...] = params_from_schema() + FIXED
 
 BY_NAME: dict[str, Px4Param] = {p.name: p for p in PARAMS}
 
