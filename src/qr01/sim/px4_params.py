@@ -102,17 +102,15 @@ def params_from_schema(model: type[BaseModel] = VehicleConfig) -> tuple[Px4Param
             if not isinstance(spec, dict):
                 continue
             names = list(spec["names"])  # type: ignore[arg-type]
+            kind: ParamType = "INT32" if spec["type"] == "INT32" else "REAL32"
             lo, hi = _range(info)
             if len(names) > 1:
                 lo = max(lo, 0.0)  # the vector validators: every component finite and >= 0
             for i, px4_name in enumerate(names):
                 index = i if len(names) > 1 else None
-                out.append(
-                    Px4Param(
-                        str(px4_name), spec["type"], str(spec["unit"]), section, name, index,
-                        minimum=lo, maximum=hi,
-                    )
-                )  # fmt: skip
+                unit = str(spec["unit"])
+                p = Px4Param(str(px4_name), kind, unit, section, name, index, False, lo, hi)
+                out.append(p)
     return tuple(out)
 
 
