@@ -3,11 +3,14 @@
     .venv/bin/python bench/bench_mission.py [--repeats 3] [--out docs/bench/mission.json]
 
 Each row is the thesis's three-plane mission (seed 0, ToF noise on), median of ``--repeats``,
-and, in the same run, ``mj_step`` alone on the same model for the same simulated time (the
-baseline). The ratio "mission / raw" is what the loop around MuJoCo costs and does not depend
-on how busy the machine is as much as the raw numbers do. The time split is measured inside
-the loop: physics (mj_step), sensing (ToF ray casting) and control (landing node, autopilot,
-judge and time series).
+and, in the same run, ``mj_step`` alone on the same model
+(:func:`qr01.campaign.throughput.mj_step_real_time_factor`, the campaign's physics-limit
+baseline). Until 2026-12-20 this bench timed a Python loop of single ``mj_step`` calls, 18 %
+slower than ``nstep`` (17.7 against 15.0 us per step, CPU time), so ratios from before then
+are that much higher. The ratio "mission / raw" is what the loop around MuJoCo costs and does
+not depend on how busy the machine is as much as the raw numbers do. The time split is
+measured inside the loop: physics (mj_step), sensing (ToF ray casting) and control (landing
+node, autopilot, judge and time series).
 """
 
 from __future__ import annotations
@@ -15,28 +18,21 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import time
 from pathlib import Path
 
-import mujoco
 from rich.console import Console
 from rich.table import Table
 
+from qr01.campaign.throughput import mj_step_real_time_factor
 from qr01.config import load_config
 from qr01.sim.run import run_mission
 from qr01.sim.simulator import Simulator
 from qr01.world import thesis_world
 
 
-def raw_real_time_factor(cfg, gear: str, sim_s: float) -> float:
-    """mj_step alone on the mission's model, hovering thrust held (simulated s per wall s)."""
-    sim = Simulator(cfg, thesis_world(0), gear)
-    m, d = sim.model, sim.data
-    n = round(sim_s / m.opt.timestep)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        mujoco.mj_step(m, d)
-    return n * m.opt.timestep / (time.perf_counter() - t0)
+def raw_real_time_factor(cfg, gear: str) -> float:
+    """mj_step alone on the mission's model at its start (simulated s per wall s)."""
+    return mj_step_real_time_factor(Simulator(cfg, thesis_world(0), gear))
 
 
 def main() -> None:
@@ -54,7 +50,7 @@ def main() -> None:
         runs, raws = [], []
         for _ in range(args.repeats):  # interleaved, so that load hits both alike
             runs.append(run_mission(cfg, thesis_world(0), gear))
-            raws.append(raw_real_time_factor(cfg, gear, runs[-1].sim_time_s))
+            raws.append(raw_real_time_factor(cfg, gear))
         best = sorted(runs, key=lambda r: r.wall_time_s)[len(runs) // 2]
         total = sum(best.time_split_s.values())
         pct = {k: 100 * v / total for k, v in best.time_split_s.items()}

@@ -14,9 +14,13 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from qr01.campaign.scenarios import CampaignParams, campaign_scenario
 from qr01.config import VehicleConfig
+
+if TYPE_CHECKING:
+    from qr01.sim.simulator import Simulator
 
 __all__ = ["PhysicsLimit", "raw_real_time_factor"]
 
@@ -39,6 +43,16 @@ def raw_real_time_factor(
     from qr01.sim.simulator import Simulator
 
     sim = Simulator(cfg, campaign_scenario(params, 0), params.gear)
+    return mj_step_real_time_factor(sim, sample_s, clock)
+
+
+def mj_step_real_time_factor(
+    sim: Simulator, sample_s: float = RAW_SAMPLE_S, clock: Callable[[], float] = time.perf_counter
+) -> float:
+    """The physics limit of one core: simulated s per second of ``clock`` of bare ``mj_step``
+    (:meth:`~qr01.sim.simulator.Simulator.step_raw`) on ``sim`` as it stands, median of
+    :data:`RAW_SAMPLES` samples of ``sample_s`` simulated seconds. The one baseline of the
+    campaign's physics limit and of ``bench/bench_mission.py``."""
     n = max(1, round(sample_s / sim.timestep_s))
     rtf = []
     for _ in range(RAW_SAMPLES):
