@@ -234,3 +234,28 @@ def test_nothing_outside_control_reads_the_missions_internals():
         if _layer(m) != "control" and (lines := _reads_mission_state(p))
     }
     assert not bad, bad
+
+
+SENSOR_MODELS = {"ImuModel", "BaroModel", "GpsModel", "MagModel", "TrajectoryImu"}
+
+
+def _constructs(path: Path) -> list[tuple[str, int]]:
+    """(class name, line) of every call of a bare name: ``ImuModel(...)``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return [
+        (node.func.id, node.lineno)
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+    ]
+
+
+def test_the_sensor_models_are_built_once_in_the_worlds_suite():
+    """The in-process estimator and the PX4 bridge each built IMU, baro, GPS and magnetometer
+    with their own seeds and rates; now only sim.sensor_suite does, and both read its
+    readings through SimWorld.sense()."""
+    built: dict[str, set[str]] = {}
+    for mod, path in _sources().items():
+        for name, _line in _constructs(path):
+            if name in SENSOR_MODELS:
+                built.setdefault(mod, set()).add(name)
+    assert built == {"qr01.sim.sensor_suite": SENSOR_MODELS}, built
