@@ -76,8 +76,8 @@ def _pad_centre_heights(
     """Each pad's centre (left, right) above a plane, both in the body frame (m)."""
     _, _, _, left, right = forward_scalar(geom, servo_rad)
     ax, ay, az = cfg.gear.servo_axis_body_m
-    nx, ny, nz = (float(v) for v in normal_body)
-    px, py, pz = (float(v) for v in point_body)
+    nx, ny, nz = normal_body.tolist()
+    px, py, pz = point_body.tolist()
     # gear frame (x right, y up) -> body: y = y_axis - x_gear, z = z_axis + y_gear
     hl, hr = (
         nx * (ax - px) + ny * (ay - pad[0] - py) + nz * (az + pad[1] - pz) for pad in (left, right)
@@ -207,8 +207,9 @@ class LegController:
             self._last_time = t
             return self._output(t, LegStatus.NO_ESTIMATE, est.reason, est)
         n_world = odom.rotation @ est.normal
-        slope = math.acos(max(-1.0, min(1.0, float(n_world[2]))))
-        downhill = math.atan2(float(n_world[1]), float(n_world[0]))
+        wx, wy, wz = n_world.tolist()
+        slope = math.acos(max(-1.0, min(1.0, wz)))
+        downhill = math.atan2(wy, wx)
         aspect = wrap_2pi(downhill)
         if est.distance_m > self.cfg.leg_control.useful_height_m:
             self._last_time = t

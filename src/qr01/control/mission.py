@@ -16,7 +16,7 @@ PX4 over MAVLink) and reads the leg controller's :class:`~qr01.ports.LegOutput`.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -144,6 +144,9 @@ class Mission:
         self._align_tol_rad = math.radians(cfg.mission.align_tolerance_deg)
         self._servo_tol_rad = math.radians(cfg.mission.servo_tolerance_deg)
         self._max_tilt_rad = math.radians(cfg.mission.max_tilt_near_ground_deg)
+        # the phase handlers looked up once, not by name at every tick
+        self._handlers: dict[Phase, Callable[[float, Odometry, LegOutput | None, float], None]]
+        self._handlers = {p: getattr(self, f"_phase_{p.value}") for p in Phase}
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -154,7 +157,7 @@ class Mission:
     @property
     def done(self) -> bool:
         """True once every target was attempted."""
-        return self.s.phase == Phase.DONE
+        return self.s.phase is Phase.DONE  # the loop asks every physics step: no str compare
 
     @property
     def attempt(self) -> Attempt:
@@ -268,8 +271,7 @@ class Mission:
         if why is not None:
             self._end_mission(t, why)
             return self.s.phase
-        handler = getattr(self, f"_phase_{self.s.phase.value}")
-        handler(t, odom, leg, dt)
+        self._handlers[self.s.phase](t, odom, leg, dt)
         return self.s.phase
 
     def _here(self, odom: Odometry) -> tuple[float, float, float]:

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from qr01.geometry import quat_to_matrix
 from qr01.perception.plane import PlaneEstimate, fit_points
 from qr01.perception.shadows import ShadowModel, shadow_mask
-from qr01.perception.validity import describe_reasons, zone_validity
+from qr01.perception.validity import describe_reasons, status_table, zone_validity
 
 if TYPE_CHECKING:
     from qr01.config.schema import VehicleConfig
@@ -121,10 +121,7 @@ def estimate_plane(
         reasons = zone_validity(frame, cfg.tof).reasons if frame.n_zones == n else None
         return PlaneEstimate.no_estimate(f"bad frame: {why}", zone_reasons=reasons, method=method)
     points = zone_points_body(frame, geometry, cfg.tof.valid_status)
-    estimate = _fit_zones(
-        frame, geometry, points, cfg, servo_rad, method, attitude, rng, seed, shadows
-    )
-    return replace(estimate, points_body=points)
+    return _fit_zones(frame, geometry, points, cfg, servo_rad, method, attitude, rng, seed, shadows)
 
 
 def zone_points_body(
@@ -134,9 +131,11 @@ def zone_points_body(
     where the zone has no measurement (a status not in ``valid_status``, a range not finite
     or not positive)."""
     d = np.asarray(frame.distance_mm, dtype=float) * 1e-3
-    measured = np.isfinite(d) & (d > 0) & np.isin(frame.target_status, valid_status)
-    points = np.full((geometry.n_zones, 3), np.nan)
-    points[measured] = geometry.points_body(d[measured], measured)
+    measured = status_table(valid_status)[frame.target_status] & (d > 0) & np.isfinite(d)
+    # every zone at once, then NaN over the unmeasured ones: the same arithmetic per zone as
+    # placing only the measured ones, in a third of the numpy calls
+    points = geometry.points_body(np.where(measured, d, 0.0))
+    points[~measured] = np.nan
     return points
 
 
@@ -164,14 +163,24 @@ def _fit_zones(
     k = int(np.count_nonzero(mask))
     if k < 3:
         why = f"fewer than 3 valid zones ({k}; rejected: {describe_reasons(reasons)})"
-        return PlaneEstimate.no_estimate(
+        none = PlaneEstimate.no_estimate(
             why, n_valid=k, inliers=mask, zone_reasons=reasons, method=method
         )
+        return replace(none, points_body=points_body)
     up = up_in_body(attitude)
     if up is None:
-        return PlaneEstimate.no_estimate(
+        none = PlaneEstimate.no_estimate(
             "attitude is not finite", n_valid=k, inliers=mask, zone_reasons=reasons, method=method
         )
+        return replace(none, points_body=points_body)
     return fit_points(
-        points_body[mask], geometry.origin_body_m, up, method, mask, reasons, rng=rng, seed=seed
+        points_body[mask],
+        geometry.origin_body_m,
+        up,
+        method,
+        mask,
+        reasons,
+        rng=rng,
+        seed=seed,
+        points_body=points_body,
     )

@@ -36,6 +36,7 @@ follow by the chain rule, with analytic gradients (:func:`_angles_with_cov`).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from functools import lru_cache
 from typing import TypedDict
 
@@ -98,7 +99,10 @@ def plane_angles(
 
 
 def _angles_with_cov(
-    n: NDArray[np.float64], vt: NDArray[np.float64], w: NDArray[np.float64], up: NDArray[np.float64]
+    n: NDArray[np.float64],
+    vt: NDArray[np.float64],
+    w: tuple[float, float],
+    up: NDArray[np.float64],
 ) -> tuple[float, float, NDArray[np.float64]]:
     """Slope, aspect (rad) of one normal and their first-order 2x2 covariance (rad^2).
 
@@ -108,14 +112,14 @@ def _angles_with_cov(
     covariance is sum_k w_k v_k v_k^T (module doc), so each variance is sum_k w_k (g . v_k)^2.
     Scalar float arithmetic: for one 3-vector it is several times faster than numpy calls.
     """
-    nx, ny, nz = (float(x) for x in n)
-    ux, uy, uz = (float(x) for x in up)
+    nx, ny, nz = n.tolist()
+    ux, uy, uz = up.tolist()
     c = nx * ux + ny * uy + nz * uz
     dx, dy, dz = c * nx - ux, c * ny - uy, c * nz - uz
     sin_s = math.sqrt(dx * dx + dy * dy + dz * dz)
     slope = math.atan2(sin_s, c)
     v1, v2 = vt[0].tolist(), vt[1].tolist()
-    w1, w2 = float(w[0]), float(w[1])
+    w1, w2 = w
     rho2 = dx * dx + dy * dy
     if slope < _LEVEL_RAD or rho2 <= 1e-300:
         # level: aspect undefined, slope error is the tilt noise along the worse axis
@@ -139,11 +143,17 @@ def _angles_with_cov(
 # ---------------------------------------------------------------- least squares
 
 
+def _mean(points: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``points.mean(axis=0)``, shape (3,): the same sum and division, bit for bit, without
+    the 4 us of ``np.mean``'s Python wrapper."""
+    return np.add.reduce(points, axis=0) / len(points)
+
+
 def _svd(
     points: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Centroid (3,), singular values (3,) and right singular vectors (3, 3) (eq 44-48)."""
-    centroid = points.mean(axis=0)
+    centroid = _mean(points)
     centred = points - centroid
     # LAPACK's SVD can loop forever on inf/NaN (overflowing inputs): never hand it one
     if not np.isfinite(centred).all():
@@ -166,10 +176,11 @@ def _eig(
     so the robust fit redoes a thin final set (S_2 < 0.01 S_1) with the SVD, and the thesis's
     method always uses the SVD.
     """
-    centroid = points.mean(axis=0)
+    centroid = _mean(points)
     centred = points - centroid
     scatter = centred.T @ centred
-    if not np.isfinite(scatter).all():  # LAPACK can loop forever on inf/NaN
+    a = scatter.ravel().tolist()
+    if not all(math.isfinite(x) for x in a):  # LAPACK can loop forever on inf/NaN
         return centroid, np.full(3, np.nan), np.full((3, 3), np.nan)
     try:
         w, v = np.linalg.eigh(scatter)
@@ -187,41 +198,35 @@ def _finalise(
     method: str,
     inliers_out: NDArray[np.bool_],
     zone_reasons: NDArray[np.uint8] | None,
+    points_body: NDArray[np.float64] | None = None,
 ) -> PlaneEstimate:
     """Orient the normal, derive every output field, or say why there is no estimate."""
     centroid, s, vt = fit
     k = len(points)
-    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(centroid))):
-        return PlaneEstimate.no_estimate(
-            "fit failed (numerical overflow)",
-            n_valid=k,
-            inliers=inliers_out,
-            zone_reasons=zone_reasons,
-            method=method,
-        )
-    if not s[0] > 0.0 or s[1] <= _COLLINEAR_RATIO * s[0]:
-        why = "points coincide" if not s[0] > 0.0 else "points are collinear"
-        return PlaneEstimate.no_estimate(
+
+    def none(why: str) -> PlaneEstimate:
+        est = PlaneEstimate.no_estimate(
             why, n_valid=k, inliers=inliers_out, zone_reasons=zone_reasons, method=method
         )
+        return est if points_body is None else replace(est, points_body=points_body)
+
+    s0, s1, _ = sv = s.tolist()
+    if not all(math.isfinite(v) for v in (*sv, *centroid.tolist())):
+        return none("fit failed (numerical overflow)")
+    if not s0 > 0.0 or s1 <= _COLLINEAR_RATIO * s0:
+        return none("points coincide" if not s0 > 0.0 else "points are collinear")
     n = vt[2]
     dist = float(n @ (origin - centroid))
     if dist < 0.0:
         n, dist = -n, -dist
     if dist <= 1e-9:
-        return PlaneEstimate.no_estimate(
-            "plane passes through the sensor",
-            n_valid=k,
-            inliers=inliers_out,
-            zone_reasons=zone_reasons,
-            method=method,
-        )
+        return none("plane passes through the sensor")
     m = int(np.count_nonzero(inl))
     used = points if m == k else points[inl]
     resid = (used - centroid) @ n
     ss = float(resid @ resid)
     noise2 = ss / (m - 3) if m > 3 else 0.0
-    w = noise2 / np.maximum(s[:2] ** 2, 1e-300)  # sigma^2 / S_k^2 (SPEC 9)
+    w = (noise2 / max(s0 * s0, 1e-300), noise2 / max(s1 * s1, 1e-300))  # sigma^2 / S_k^2
     slope, aspect, sa_cov = _angles_with_cov(n, vt, w, up)
     a, b, c = (-n).tolist()  # thesis's normal points away from the sensor (class doc)
     return PlaneEstimate(
@@ -238,13 +243,14 @@ def _finalise(
         noise_m=math.sqrt(noise2),
         n_valid=k,
         n_inliers=m,
-        normal_cov=(vt[:2].T * w) @ vt[:2],
+        normal_cov=(vt[:2].T * np.array(w)) @ vt[:2],
         slope_aspect_cov_rad2=sa_cov,
         slope_std_rad=math.sqrt(max(float(sa_cov[0, 0]), 0.0)),
         aspect_std_rad=min(math.sqrt(max(float(sa_cov[1, 1]), 0.0)), math.pi),
         inliers=inliers_out,
         zone_reasons=zone_reasons,
         method=method,
+        points_body=points_body,
     )
 
 
@@ -324,11 +330,13 @@ def fit_points(
     n_hypotheses: int = DEFAULT_HYPOTHESES,
     threshold_floor_m: float = DEFAULT_THRESHOLD_FLOOR_M,
     refits: int = 2,
+    points_body: NDArray[np.float64] | None = None,
 ) -> PlaneEstimate:
     """Fit already-checked points (k >= 3, finite) without re-validating them (fast path).
 
     ``scatter`` (bool, shape (n,), k True entries) maps the points back to n slots (the zones)
-    for the ``inliers`` mask; None keeps it per point. See :func:`fit_plane_robust`.
+    for the ``inliers`` mask; None keeps it per point. ``points_body`` (every zone's point,
+    NaN where none) goes into the estimate as it is. See :func:`fit_plane_robust`.
     """
     if method == "robust":
         inl, fit = _robust(points, rng, seed, n_hypotheses, threshold_floor_m, refits)
@@ -339,7 +347,7 @@ def fit_points(
     else:
         out = np.zeros(scatter.shape, dtype=bool)
         out[scatter] = inl
-    return _finalise(points, inl, fit, origin, up, method, out, zone_reasons)
+    return _finalise(points, inl, fit, origin, up, method, out, zone_reasons, points_body)
 
 
 def fit_plane_svd(
@@ -458,7 +466,7 @@ def _robust(
         r_in = resid[inl]
         sigma = math.sqrt(float(r_in @ r_in) / max(len(r_in) - 3, 1))
         cand = resid <= max(3.0 * sigma, floor)
-        if np.count_nonzero(cand) < 3 or np.array_equal(cand, inl):
+        if np.count_nonzero(cand) < 3 or (cand == inl).all():  # same shape: array_equal
             break
         inl = cand
         fit = _eig(q[inl])

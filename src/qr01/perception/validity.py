@@ -8,6 +8,8 @@ large pulse), its range is finite and positive, inside the datasheet's
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from enum import IntEnum
 from functools import lru_cache
 from typing import TYPE_CHECKING, NamedTuple
@@ -19,7 +21,10 @@ if TYPE_CHECKING:
     from qr01.config.schema import ToFConfig
     from qr01.perception.frame import ToFFrame
 
-__all__ = ["ZoneReason", "ZoneValidity", "describe_reasons", "zone_validity"]
+__all__ = ["ZoneReason", "ZoneValidity", "describe_reasons", "status_table", "zone_validity"]
+
+# Up to this many rejected zones, their reasons are worked out per zone in Python floats.
+_FEW_REJECTED = 12
 
 
 class ZoneReason(IntEnum):
@@ -53,13 +58,21 @@ class ZoneValidity(NamedTuple):
 
 @lru_cache(maxsize=32)
 def _status_table(valid_status: tuple[int, ...]) -> NDArray[np.bool_]:
-    # a 256-entry lookup makes the status test one fancy-index instead of np.isin
     table = np.zeros(256, dtype=bool)
     for s in valid_status:
         if 0 <= s <= 255:
             table[s] = True
     table.setflags(write=False)
     return table
+
+
+def status_table(valid_status: Sequence[int]) -> NDArray[np.bool_]:
+    """Which ULD status codes count as a measurement, indexed by code: shape (256,), cached.
+
+    ``status_table(valid)[frame.target_status]`` is ``np.isin(frame.target_status, valid)``
+    for a uint8 status array, as one fancy-index instead of a sort (16 us per frame).
+    """
+    return _status_table(tuple(valid_status))
 
 
 def zone_validity(
@@ -83,13 +96,16 @@ def zone_validity(
     if frame.reason is not None:
         return ZoneValidity(np.zeros(n, bool), np.full(n, ZoneReason.FRAME, np.uint8))
     r = frame.distance_mm * 1e-3
-    status_ok = _status_table(tuple(tof.valid_status))[frame.target_status]
+    status_ok = status_table(tof.valid_status)[frame.target_status]
     # NaN compares False, so this one expression rejects every failure mode at once
     ok = status_ok & (r >= tof.min_range_m) & (r <= min(tof.max_range_m, tof.gate_m))
     if shadow is not None and shadow.shape == (n,):
         ok &= ~shadow
     if ok.all():  # the common case: no reason to work out
         return ZoneValidity(ok, np.zeros(n, dtype=np.uint8))
+    bad = np.flatnonzero(~ok)
+    if len(bad) <= _FEW_REJECTED:
+        return ZoneValidity(ok, _few_reasons(n, bad, r, status_ok, tof))
     reasons = np.zeros(n, dtype=np.uint8)
     # assigned from the lowest precedence up, so the strongest reason is the one left
     if shadow is not None and shadow.shape == (n,):
@@ -102,6 +118,38 @@ def zone_validity(
     reasons[~np.isfinite(r)] = ZoneReason.NOT_FINITE
     reasons[~status_ok] = ZoneReason.STATUS
     return ZoneValidity(ok, reasons)
+
+
+def _few_reasons(
+    n: int,
+    bad: NDArray[np.intp],
+    r: NDArray[np.float64],
+    status_ok: NDArray[np.bool_],
+    tof: ToFConfig,
+) -> NDArray[np.uint8]:
+    """The reasons of :func:`zone_validity` when only the zones ``bad`` are rejected: the same
+    precedence, decided per zone on floats (a dozen numpy calls cost more for a few zones)."""
+    lo, hi, gate = tof.min_range_m, tof.max_range_m, tof.gate_m
+    codes: list[int] = []
+    for ri, si in zip(r[bad].tolist(), status_ok[bad].tolist(), strict=True):
+        if not si:
+            code = ZoneReason.STATUS.value
+        elif not math.isfinite(ri):
+            code = ZoneReason.NOT_FINITE.value
+        elif ri <= 0.0:
+            code = ZoneReason.NON_POSITIVE.value
+        elif ri < lo:
+            code = ZoneReason.BELOW_MIN.value
+        elif ri > hi:
+            code = ZoneReason.ABOVE_MAX.value
+        elif ri > gate:
+            code = ZoneReason.ABOVE_GATE.value
+        else:  # in range with a good status, yet rejected: only a shadow does that
+            code = ZoneReason.SHADOWED.value
+        codes.append(code)
+    reasons = np.zeros(n, dtype=np.uint8)
+    reasons[bad] = codes
+    return reasons
 
 
 def describe_reasons(reasons: NDArray[np.uint8]) -> str:
