@@ -13,7 +13,7 @@ from qr01.config import override
 from qr01.gear.linkage import LinkageGeometry, forward
 from qr01.ports import PositionSetpoint
 from qr01.px4like.flight import FlightController
-from qr01.sim.model import build, hover_thrust_n
+from qr01.sim.model import RAY_GEOMGROUP, build, hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.stand import run_stand
 from qr01.world import Plane, Scenario, Wind, thesis_world
@@ -149,6 +149,33 @@ def test_tof_sees_legs_at_servo_limit(cfg):
     assert near.sum() >= 4
     sim.reset(position_m=(0.0, 0.0, 1.5), servo_rad=0.0)
     assert not np.any((sim.read_tof().distance_mm > 0) & (sim.read_tof().distance_mm < 200))
+
+
+@pytest.mark.parametrize("servo_deg", [0.0, -90.0])
+def test_tof_batched_cast_equals_one_ray_per_zone(cfg, servo_deg):
+    """The sensor casts its 64 rays in one mj_multiRay call: within the sensor's range the
+    same distances, bit for bit, as one mj_ray per zone with the same filters, and nothing
+    within range where mj_ray finds nothing there. (mj_multiRay's cutoff only culls geoms, so
+    a hit beyond it may come back: ``read`` applies the range.)"""
+    plane = Plane(20.0, 75.0, (0.3, 0.0, 0.3), (1.0, 1.0))
+    sim = Simulator(cfg, Scenario(planes=(plane,), seed=3, tof_noise=False), "kinematic")
+    # at 3.9 m the floor is beyond the 4 m range for the outer zones only
+    sim.reset(position_m=(0.0, 0.0, 3.9), yaw_deg=30.0, servo_rad=math.radians(servo_deg))
+    got, origin = sim.tof.cast(sim.data)
+    base = sim.model.body("base").id
+    rot = sim.data.xmat[base].reshape(3, 3)
+    geomid = np.zeros(1, dtype=np.int32)
+    want = np.empty(len(got))
+    for i, d in enumerate(sim.tof.zones.rays_body @ rot.T):
+        dist = mujoco.mj_ray(sim.model, sim.data, origin, d, RAY_GEOMGROUP, 1, base, geomid)
+        want[i] = dist if geomid[0] >= 0 else np.nan
+    near = want <= cfg.tof.max_range_m
+    np.testing.assert_array_equal(got[near], want[near])
+    assert not np.any(got[~near] <= cfg.tof.max_range_m)
+    # the case covers zones in and out of range, and at -90 deg a leg in the field of view
+    assert 0 < near.sum() < len(got)
+    if servo_deg < 0:
+        assert np.nanmin(got) < 0.2
 
 
 @pytest.mark.parametrize("gear", GEARS)
