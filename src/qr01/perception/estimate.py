@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from qr01.geometry import quat_to_matrix
+from qr01.geometry import normalize_quat
 from qr01.perception.plane import PlaneEstimate, fit_points
 from qr01.perception.shadows import ShadowModel, shadow_mask
 from qr01.perception.validity import describe_reasons, status_table, zone_validity
@@ -51,10 +51,14 @@ def up_in_body(attitude: ArrayLike | None) -> NDArray[np.float64] | None:
         return _BODY_UP
     a = np.asarray(attitude, dtype=float)
     if a.shape == (4,):
-        norm = float(np.linalg.norm(a))
+        w, x, y, z = a.tolist()
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         if not (math.isfinite(norm) and norm > 0.0):
             return None
-        up = quat_to_matrix(a)[2]  # third row of R(q): world z seen from the body
+        # the third row of R(q), world z seen from the body: quat_to_matrix's own expressions,
+        # without building the other two rows
+        w, x, y, z = normalize_quat((w, x, y, z))
+        up = np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
     elif a.shape == (3, 3):
         up = a[2].copy()
     else:
