@@ -168,6 +168,45 @@ def test_each_rejection_reason(cfg):
     assert v.mask[0] and v.mask[9] and not v.mask[11]
 
 
+def _reason_of(d_mm: float, status: int, shadowed: bool, tof) -> ZoneReason:
+    """One zone's reason by the documented precedence, written independently."""
+    r = d_mm * 1e-3
+    checks = (
+        (status not in tof.valid_status, ZoneReason.STATUS),
+        (not math.isfinite(r), ZoneReason.NOT_FINITE),
+        (r <= 0.0, ZoneReason.NON_POSITIVE),
+        (r < tof.min_range_m, ZoneReason.BELOW_MIN),
+        (r > tof.max_range_m, ZoneReason.ABOVE_MAX),
+        (r > tof.gate_m, ZoneReason.ABOVE_GATE),
+        (shadowed, ZoneReason.SHADOWED),
+    )
+    return next((why for bad, why in checks if bad), ZoneReason.VALID)
+
+
+_BAD_DISTANCES_MM = st.sampled_from(
+    [1000.0, math.nan, math.inf, -math.inf, 0.0, -5.0, 10.0, 20.0, 4000.0, 4500.0, 3500.0, 3600.0]
+)
+
+
+@settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(data=st.data(), n_bad=st.integers(0, 64))
+def test_reasons_follow_the_precedence_however_many_zones_fail(cfg, data, n_bad):
+    """A few rejected zones take a per-zone path, many the vectorised one: both give each
+    zone the reason of the documented precedence, and the mask is exactly the VALID ones."""
+    d, s, shadow = [1000.0] * 64, [5] * 64, [False] * 64
+    bad = data.draw(st.lists(st.integers(0, 63), min_size=n_bad, max_size=n_bad, unique=True))
+    for k in bad:
+        d[k] = data.draw(_BAD_DISTANCES_MM)
+        s[k] = data.draw(st.sampled_from([5, 9, 4, 255, 0]))
+        shadow[k] = data.draw(st.booleans())
+    v = zone_validity(ToFFrame.from_arrays(d, s), cfg.tof, np.array(shadow))
+    want = [_reason_of(d[k], s[k], shadow[k], cfg.tof) for k in range(64)]
+    assert v.reasons.tolist() == [int(w) for w in want]
+    np.testing.assert_array_equal(v.mask, np.array(want) == ZoneReason.VALID)
+
+
 def test_range_limits_are_inclusive(cfg):
     d = np.full(64, 1000.0)
     d[0], d[1] = cfg.tof.min_range_m * 1000, cfg.tof.gate_m * 1000
