@@ -270,24 +270,32 @@ class FlightController:
         g = self.gains
         prev = self._prev_rate or rate
         self._prev_rate = rate
-        alpha = []
-        for k in range(3):
-            err = rate_sp[k] - rate[k]
-            alpha.append(
-                g.rate_p[k] * err + self._rate_int[k] - g.rate_d[k] * (rate[k] - prev[k]) / dt
-            )
-            self._rate_int[k] = min(
-                max(self._rate_int[k] + g.rate_i[k] * err * dt, -g.rate_i_limit), g.rate_i_limit
-            )
-        j = self._inertia
-        j_alpha = [j[r][0] * alpha[0] + j[r][1] * alpha[1] + j[r][2] * alpha[2] for r in range(3)]
-        j_rate = (
-            j[0][0] * rate[0] + j[0][1] * rate[1] + j[0][2] * rate[2],
-            j[1][0] * rate[0] + j[1][1] * rate[1] + j[1][2] * rate[2],
-            j[2][0] * rate[0] + j[2][1] * rate[1] + j[2][2] * rate[2],
+        # written out per axis (250 Hz from Python): the same expressions as a loop over k
+        p0, p1, p2 = g.rate_p
+        d0, d1, d2 = g.rate_d
+        i0, i1, i2 = g.rate_i
+        lim = g.rate_i_limit
+        r0, r1, r2 = rate
+        n0, n1, n2 = self._rate_int
+        e0, e1, e2 = rate_sp[0] - r0, rate_sp[1] - r1, rate_sp[2] - r2
+        a0 = p0 * e0 + n0 - d0 * (r0 - prev[0]) / dt
+        a1 = p1 * e1 + n1 - d1 * (r1 - prev[1]) / dt
+        a2 = p2 * e2 + n2 - d2 * (r2 - prev[2]) / dt
+        self._rate_int = [
+            min(max(n0 + i0 * e0 * dt, -lim), lim),
+            min(max(n1 + i1 * e1 * dt, -lim), lim),
+            min(max(n2 + i2 * e2 * dt, -lim), lim),
+        ]
+        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self._inertia
+        h0 = j00 * r0 + j01 * r1 + j02 * r2
+        h1 = j10 * r0 + j11 * r1 + j12 * r2
+        h2 = j20 * r0 + j21 * r1 + j22 * r2
+        # J alpha + rate x (J rate), cross() written out
+        return (
+            j00 * a0 + j01 * a1 + j02 * a2 + (r1 * h2 - r2 * h1),
+            j10 * a0 + j11 * a1 + j12 * a2 + (r2 * h0 - r0 * h2),
+            j20 * a0 + j21 * a1 + j22 * a2 + (r0 * h1 - r1 * h0),
         )
-        gyro = cross(rate, j_rate)
-        return (j_alpha[0] + gyro[0], j_alpha[1] + gyro[1], j_alpha[2] + gyro[2])
 
     def allocate(self, collective_n: float, torque_nm: Vec) -> list[float]:
         """Rotor thrusts (N) for a collective and body torques; yaw yields first, then
