@@ -29,7 +29,7 @@ from qr01.control.node import LandingNode
 from qr01.hw.realtime import ObserverThread, TickStats, ToFReader
 from qr01.log.series import SeriesRecorder
 from qr01.log.summary import OnboardJudge, RunResult
-from qr01.ports import RunInfo, RunObserver, ServoSink, ToFSource, notify
+from qr01.ports import RecordTruth, RunInfo, RunObserver, ServoSink, ToFSource, notify
 
 Clock = Callable[[], float]
 # plane fixes while standing on a landed plane (Hz): EKF2 starts EV fusion only on samples
@@ -107,7 +107,7 @@ def fly(
     source: ToFSource = reader if reader is not None else tof
     writer = ObserverThread(observers, cfg.mission.log_queue_max) if threads else None
     obs: Sequence[RunObserver] = [writer] if writer is not None else observers
-    notify(obs, "on_start", RunInfo(0.0, "hardware", seed, planes, [], None))
+    notify(obs, "on_start", RunInfo(0.0, "hardware", seed, planes, []))
     aborted, interrupted = None, False
     next_fix_s = 0.0
     last_frame_s = 0.0
@@ -236,14 +236,10 @@ def _tick(
     status = out.status
     judge.observe(t, status.target_index, link.armed, link.landed, odom, out.leg)
     i = min(status.target_index, len(planes) - 1)
-    extra = {
-        "armed": float(link.armed),
-        "true_slope_deg": planes[i].slope_deg,
-        "true_aspect_deg": planes[i].aspect_deg % 360.0,
-    }
-    series.on_record(t, odom, status, out.leg, extra)
+    truth = RecordTruth(link.armed, planes[i].slope_deg, planes[i].aspect_deg % 360.0)
+    series.on_record(t, odom, status, out.leg, truth)
     if observers:
-        notify(observers, "on_record", t, odom, status, out.leg, extra)
+        notify(observers, "on_record", t, odom, status, out.leg, truth)
     if report is not None:
         report([a.to_json() for a in node.attempts])
     return frame is not None
