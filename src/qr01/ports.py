@@ -29,12 +29,17 @@ import signal
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any, ClassVar, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from qr01.geometry import quat_to_matrix, tilt_of, yaw_of
+
+if TYPE_CHECKING:  # annotations only: the port imports nothing of QR01 but geometry
+    from qr01.localization.pose import Detection
+    from qr01.log.summary import RunResult
+    from qr01.world import Plane
 
 __all__ = [
     "NO_TARGET_STATUS",
@@ -638,7 +643,7 @@ class RunInfo:
     time_s: float
     gear: str
     seed: int
-    planes: Sequence[Any]
+    planes: Sequence[Plane]
     vehicle_parts: list[dict[str, object]]
 
 
@@ -776,7 +781,7 @@ class VisionRecord:
     valid: bool
     n_tags: int
     time_s: float
-    detections: Sequence[Any] | None = None
+    detections: Sequence[Detection] | None = None
     image: NDArray[np.uint8] | None = None
 
 
@@ -860,7 +865,7 @@ class RunObserver:
     ) -> None:
         """A mission tick at ``t`` (s): the odometry the node flew on (world ENU)."""
 
-    def on_finish(self, result: Any) -> None:
+    def on_finish(self, result: RunResult) -> None:
         """The run is over: ``result`` is its :class:`qr01.log.summary.RunResult`."""
 
 
