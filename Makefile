@@ -34,9 +34,13 @@ typecheck: $(STAMP)
 test: lint typecheck
 	$(VENV)/bin/pytest $(PYTEST_ARGS)
 
+# the PX4 benches need a PX4 build and a loopback-only network namespace (root): by hand,
+# with the commands in their docstrings (docs/px4.md, docs/ros2.md)
+PX4_BENCHES := bench/bench_px4.py bench/bench_dds_latency.py bench/bench_dds_intruder.py
 bench: $(STAMP)
 	$(PY) -m pip install -q -c $(LOCK) -e ".[sim,test,dev,bench]" || true
-	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
+	for b in $(filter-out $(PX4_BENCHES),$(wildcard bench/bench_*.py)); do $(PY) $$b || exit 1; done
+	@echo "not run here (need PX4 and a network namespace): $(PX4_BENCHES)"
 
 # `make lock` after a change of dependencies in pyproject.toml: keeps the pins it can and adds
 # what is new. `make lock-upgrade`: every pin to the newest version the index serves. Run
