@@ -314,8 +314,9 @@ def test_12_attitude_target_offboard_and_mode_zero_refused(cfg):
             c.conn.mav.set_attitude_target_send(0, 1, 1, 1 | 2 | 4, [1, 0, 0, 0], 0, 0, 0, 0.6)
 
         c.stream = att
-        time.sleep(0.3)
-        assert c.set_mode(6).result == M.MAV_RESULT_ACCEPTED
+        # offboard is taken once the set-points stream (> 2 Hz): ask until it is, as a client
+        # does, instead of sleeping a fixed 0.3 s that a loaded machine outlasted
+        assert c.wait(lambda: c.set_mode(6).result == M.MAV_RESULT_ACCEPTED, 10)
         assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
         z0 = c.ned()[2]
         assert c.wait(lambda: c.ned()[2] < z0 - 1.0, 5)  # 60 % thrust climbs
