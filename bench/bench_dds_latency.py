@@ -172,11 +172,8 @@ def external_mission(python: list[str], record: Path, cpu: list[float]) -> Any:
 
     class ExternalMission(MissionThread):  # type: ignore[misc]
         def run(self) -> None:
-            deadline = time.monotonic() + self.ready_timeout_s
-            while not self.ready() and time.monotonic() < deadline:
-                if self.cancel.wait(0.1):
-                    return
-            self.waited_ready = self.ready()
+            if not self.wait_ready():
+                return
             key = self.out.parent / "devices.key"  # where the other root can read it
             shutil.copy2(self.devices_key.path, key)
             # the link-loss limits the in-process mission has in lockstep (a loaded machine

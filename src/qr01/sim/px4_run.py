@@ -233,6 +233,16 @@ class MissionThread(threading.Thread):
             self.t0_sim = self.sim_clock() if self.sim_clock is not None else None
         return now
 
+    def wait_ready(self) -> bool:
+        """Wait (at most ``ready_timeout_s``) for PX4 to say it is ready, setting
+        ``waited_ready``; False when cancelled meanwhile (the mission must not start)."""
+        deadline = time.monotonic() + self.ready_timeout_s
+        while not self.ready() and time.monotonic() < deadline:
+            if self.cancel.wait(0.1):
+                return False
+        self.waited_ready = self.ready()
+        return True
+
     def run(self) -> None:
         from qr01.hw.dds.link import DdsLinkError
         from qr01.hw.devices import SimDevices
@@ -240,11 +250,8 @@ class MissionThread(threading.Thread):
         from qr01.hw.mavlink_link import LinkError, MavlinkVehicle
         from qr01.log.mcap_log import McapRecorder
 
-        deadline = time.monotonic() + self.ready_timeout_s
-        while not self.ready() and time.monotonic() < deadline:
-            if self.cancel.wait(0.1):
-                return
-        self.waited_ready = self.ready()
+        if not self.wait_ready():
+            return
         # lockstep: PX4 and the simulation stall together on a loaded machine; PX4's 1 Hz
         # heartbeat is 1 Hz of simulated time (two sessions on two busy cores ran at a third of
         # real time while booting, at times a tenth: 3 s and then 10 s of wall-clock heartbeat
