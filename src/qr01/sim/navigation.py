@@ -140,7 +140,6 @@ class Navigation:
         px4 = cfg.px4
         self.dt = world.tick_s
         rngs = np.random.default_rng([scenario.seed, NAV_SEED_TAG]).spawn(6)
-        self.field_enu = world.sensors.mag.field_enu if world.sensors.mag is not None else None
         self.estimator = Estimator(cfg.estimator, 1.0 / self.dt)
         self.placement = placement
         self.vision: VisionModelSource | VisionRenderSource | None = None
@@ -208,8 +207,9 @@ class Navigation:
         cov = np.diag([sd * sd, sd * sd, (1.5 * sd) ** 2])
         est.fuse_position("gps", reading.gps.position_enu_m, cov, t)
         est.fuse_velocity("gps", reading.gps.velocity_enu_mps, ec.gps_vel_noise_mps)
-        if self.field_enu is not None:
-            est.fuse_mag_heading(self.world.sensors.last_mag_flu_gauss, self.field_enu)
+        suite = self.world.sensors
+        if suite.mag is not None:
+            est.fuse_mag_heading(suite.last_mag_flu_gauss, suite.mag.field_enu)
 
     def state_lists(self) -> tuple[list[float], list[float], list[float], list[float]]:
         """The estimate for :meth:`qr01.px4like.autopilot.Autopilot.update`."""
