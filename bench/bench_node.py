@@ -19,13 +19,13 @@ on a shared machine wall time is mostly the neighbours' load):
 from __future__ import annotations
 
 import argparse
-import collections
 import dataclasses
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from bench_tick_split import CALLS, CPU, timed  # the one CPU-time wrapper (run from bench/)
 
 import qr01.control.leg_controller as leg_mod
 import qr01.control.mission as mission_mod
@@ -35,21 +35,6 @@ import qr01.perception.plane as plane_mod
 import qr01.sim.run as run_mod
 from qr01.campaign.scenarios import CampaignParams, campaign_scenario, config_digest
 from qr01.config import VehicleConfig, load_config
-
-CPU: collections.Counter[str] = collections.Counter()
-CALLS: collections.Counter[str] = collections.Counter()
-
-
-def _timed(f: Callable[..., Any], label: str) -> Callable[..., Any]:
-    def g(*a: Any, **k: Any) -> Any:
-        t0 = time.process_time()
-        try:
-            return f(*a, **k)
-        finally:
-            CPU[label] += time.process_time() - t0
-            CALLS[label] += 1
-
-    return g
 
 
 def _patch(owner: Any, name: str, wrapper: Callable[..., Any]) -> Callable[[], None]:
@@ -130,7 +115,7 @@ def split(cfg: VehicleConfig, scenarios: list[Any]) -> None:
     """Pass 2."""
     CPU.clear()
     CALLS.clear()
-    undo = [_patch(o, name, _timed(getattr(o, name), label)) for o, name, label in _PARTS]
+    undo = [_patch(o, name, timed(getattr(o, name), label)) for o, name, label in _PARTS]
     try:
         _fly(cfg, scenarios)
     finally:

@@ -33,15 +33,20 @@ from qr01.campaign.scenarios import CampaignParams, campaign_scenario, config_di
 from qr01.config import load_config
 
 CPU: collections.Counter[str] = collections.Counter()
+CALLS: collections.Counter[str] = collections.Counter()
 
 
-def _timed(f: Callable[..., Any], label: str) -> Callable[..., Any]:
+def timed(f: Callable[..., Any], label: str) -> Callable[..., Any]:
+    """``f`` adding its CPU seconds to ``CPU[label]`` and its calls to ``CALLS[label]``
+    (process-time wrappers: cProfile inflated the Python parts 2-3x). Also bench_node's."""
+
     def g(*a: Any, **k: Any) -> Any:
         t0 = time.process_time()
         try:
             return f(*a, **k)
         finally:
             CPU[label] += time.process_time() - t0
+            CALLS[label] += 1
 
     return g
 
@@ -58,10 +63,10 @@ def _instrument() -> None:
         (nav_mod.Navigation, "step", "navigation"),
         (run_mod, "_on_tick", "series/_on_tick"),
     ):
-        setattr(owner, name, _timed(getattr(owner, name), label))
+        setattr(owner, name, timed(getattr(owner, name), label))
     # mj_step as the simulator calls it, without touching the mujoco module itself
     shim = types.SimpleNamespace(**{k: getattr(mujoco, k) for k in dir(mujoco)})
-    shim.mj_step = _timed(mujoco.mj_step, "mj_step")
+    shim.mj_step = timed(mujoco.mj_step, "mj_step")
     sim_mod.mujoco = shim  # type: ignore[assignment]
 
 
