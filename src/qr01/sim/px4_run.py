@@ -43,7 +43,8 @@ import signal
 import subprocess
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -447,6 +448,41 @@ def run_px4(
         claim.release()
 
 
+@dataclass
+class _Session:
+    """What one PX4 run started and how it ended: for its teardown and its summary."""
+
+    launch: Px4Launch | None
+    bridge: Any  # Px4Bridge (imported late: it pulls in MuJoCo)
+    clock: SimClock
+    stop: threading.Event = field(default_factory=threading.Event)
+    proc: subprocess.Popen[bytes] | None = None
+    agent: subprocess.Popen[bytes] | None = None
+    mission: MissionThread | None = None
+    ended: str = ""
+    px4_gone: int | None = None  # PX4's status if it exited by itself
+    px4_exit: int | None = None
+    agent_exit: int | None = None
+    refused: str | None = None  # the device channel's refusals, if any
+
+
+@contextmanager
+def _signals_set(stop: threading.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``stop`` (main thread only: elsewhere signals are not ours),
+    through the teardown too, so a second Ctrl-C cannot leave PX4 running."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in old:
+        signal.signal(s, lambda *_: stop.set())
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def _run_claimed(
     cfg: VehicleConfig,
     scenario: Scenario,
@@ -470,8 +506,6 @@ def _run_claimed(
     dds: DdsSetup | None,
 ) -> Px4RunResult:
     """:func:`run_px4` once the instance is this process's."""
-    from qr01.log.store import write_json, write_series
-    from qr01.log.summary import verdict_agreement
     from qr01.sim.px4_bridge import SIMULATOR_TCP_PORT, Px4Bridge
 
     out.mkdir(parents=True, exist_ok=True)
@@ -500,132 +534,189 @@ def _run_claimed(
         truth_hz=TRUTH_HZ,
         localization=localization,
     )
-    clock = SimClock(lambda: bridge.sim.time_s)
-    stop = threading.Event()
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-        for s in old:
-            signal.signal(s, lambda *_: stop.set())
-    proc: subprocess.Popen[bytes] | None = None
-    agent: subprocess.Popen[bytes] | None = None
-    mission: MissionThread | None = None
-    ended = ""
-    px4_gone: int | None = None  # PX4's status if it exited by itself
-    agent_exit: int | None = None
-    try:
-        if dds is not None:
-            from qr01.sim.px4_dds import start_agent
-
-            agent = start_agent(dds, out / "xrce_agent.log")
-            log(
-                f"XRCE-DDS agent started (pid {agent.pid}) on udp {dds.port}, "
-                f"domain {dds.domain_id}, namespace {dds.namespace_of(instance) or '(none)'}"
-            )
-        if launch is not None:
-            proc = start_px4(launch)
-            log(
-                f"PX4 started (pid {proc.pid}, instance {instance}), airframe "
-                f"{launch.autostart_id}, in {launch.workdir}"
-            )
-        else:
-            log(f"bridge on tcp 127.0.0.1:{bridge.port}: start PX4 and `qr01 fly --devices sim`")
-        ended = _connect(bridge, proc, stop, boot_timeout_s, launch, bridge_only)
-        if not ended:
-            log("PX4 connected; lockstep")
-            if launch is not None and bridge.devices is not None:
-                mission = MissionThread(
-                    cfg,
-                    scenario.planes,
-                    scenario.seed,
-                    f"udpin:127.0.0.1:{OFFBOARD_PORT + instance}",
-                    bridge.devices.port,
-                    out / "fly",
-                    lambda: console_has(launch.console_log, READY_TEXT),
-                    max_time_s=budget,
-                    signing_key=signing_key,
-                    plane_fixes=localization == "vision-model",
-                    devices_key=bridge.devices.session_key,
-                    sim_clock=clock.now,
-                    sim_sleep=clock.sleep,
-                    dds_domain=None if dds is None else dds.domain_id,
-                    dds_namespace="" if dds is None else dds.namespace_of(instance),
+    s = _Session(launch, bridge, SimClock(lambda: bridge.sim.time_s))
+    with _signals_set(s.stop):
+        try:
+            _start_processes(s, out, instance, dds, log)
+            s.ended = _connect(bridge, s.proc, s.stop, boot_timeout_s, launch, bridge_only)
+            if not s.ended:
+                log("PX4 connected; lockstep")
+                s.mission = _start_mission(
+                    s, cfg, scenario, out, instance, budget, signing_key, localization, dds
                 )
-                mission.start()
-            ended = _lockstep(bridge, proc, mission, stop, budget, log, clock)
-    finally:
-        clock.stop()
-        for s, h in old.items():
-            signal.signal(s, h)
-        summary = bridge.summary()
-        truth = bridge.truth_series()
-        px4_gone = _exited(proc, 2.0 if ended == PX4_CLOSED else 0.0)
-        px4_exit = stop_process(proc, stop_timeout_s) if proc is not None else None
-        agent_exit = stop_process(agent, stop_timeout_s) if agent is not None else None
-        refused = bridge.devices.channel.refusal_text() if bridge.devices is not None else None
-        bridge.close()
-        if mission is not None:
-            mission.cancel.set()
-            mission.join(15.0)
-    log(f"session over: {ended}")
-    summary["interrupted"] = stop.is_set()
-    files = [write_series(truth, out / "truth.parquet")]
-    summary["px4"] = {
-        "bin": str(px4_bin) if px4_bin is not None else None,
-        "autostart": launch.autostart_id if launch is not None else None,
-        "airframe": airframe if launch is not None else None,
-        "instance": instance if launch is not None else None,
-        "sim_port": bridge.port,
-        "offboard_port": OFFBOARD_PORT + instance if launch is not None else None,
-        "exit": px4_exit,
-        "exited_by_itself": px4_gone is not None,
-        "ended": ended,
-        "link": "mavlink" if dds is None else "dds",
-    }
+                s.ended = _lockstep(bridge, s.proc, s.mission, s.stop, budget, log, s.clock)
+        finally:
+            summary, truth = _teardown(s, stop_timeout_s)
+    log(f"session over: {s.ended}")
+    return _write_run(cfg, s, summary, truth, out, px4_bin, airframe, instance, dds, plots, log)
+
+
+def _start_processes(s: _Session, out: Path, instance: int, dds: DdsSetup | None, log: Log) -> None:
+    """The XRCE-DDS agent (``dds``), then PX4 (unless the user starts it: bridge only)."""
     if dds is not None:
-        summary["px4"]["dds"] = {
-            "agent": str(dds.agent_bin),
-            "domain_id": dds.domain_id,
-            "port": dds.port,
-            "namespace": dds.namespace_of(instance),
-            "agent_exit": agent_exit,
-        }
-    if mission is not None:
-        files += mission.write(plots)
-        fly = mission.result.summary() if mission.result is not None else None
-        summary["fly"] = {
-            "run_folder": "fly",
-            "error": mission.error,
-            "aborted": fly["aborted"] if fly else None,
-            "success": fly["success"] if fly else False,
-            "waited_for_ready": mission.waited_ready,
-            # fly's clock is simulated time: a row of fly/timeseries.parquet at t is at
-            # truth.parquet's t0_sim + t; t0_wall is that instant on its "wall" column
-            "clock": "simulated" if mission.t0_sim is not None else "wall",
-            "t0_sim": mission.t0_sim,
-            "t0_wall": mission.t0_wall,
-        }
-        if fly is not None:
-            # the vehicle's own verdict (fly/summary.json) against the physics', plane by plane
-            summary["fly"]["onboard_verdict"] = verdict_agreement(
-                summary["landings"], fly["landings"]
-            )
-        reason = mission.error or (fly["aborted"] if fly else "the mission did not run")
-        reason = _abort_reason(reason, px4_gone, refused, launch)
-        if reason and not stop.is_set():
-            summary["aborted"] = reason
-            summary["success"] = False
-    if launch is not None:
-        ulogs = copy_ulogs(launch.workdir, out)
+        from qr01.sim.px4_dds import start_agent
+
+        s.agent = start_agent(dds, out / "xrce_agent.log")
+        log(
+            f"XRCE-DDS agent started (pid {s.agent.pid}) on udp {dds.port}, "
+            f"domain {dds.domain_id}, namespace {dds.namespace_of(instance) or '(none)'}"
+        )
+    if s.launch is not None:
+        s.proc = start_px4(s.launch)
+        log(
+            f"PX4 started (pid {s.proc.pid}, instance {instance}), airframe "
+            f"{s.launch.autostart_id}, in {s.launch.workdir}"
+        )
+    else:
+        log(f"bridge on tcp 127.0.0.1:{s.bridge.port}: start PX4 and `qr01 fly --devices sim`")
+
+
+def _start_mission(
+    s: _Session,
+    cfg: VehicleConfig,
+    scenario: Scenario,
+    out: Path,
+    instance: int,
+    budget: float,
+    signing_key: bytes | None,
+    localization: str,
+    dds: DdsSetup | None,
+) -> MissionThread | None:
+    """``qr01 fly``'s mission in a thread on instance ``instance``'s offboard port and the
+    bridge's device port, on simulated time; None when PX4 is the user's (bridge only)."""
+    launch, devices = s.launch, s.bridge.devices
+    if launch is None or devices is None:
+        return None
+    mission = MissionThread(
+        cfg,
+        scenario.planes,
+        scenario.seed,
+        f"udpin:127.0.0.1:{OFFBOARD_PORT + instance}",
+        devices.port,
+        out / "fly",
+        lambda: console_has(launch.console_log, READY_TEXT),
+        max_time_s=budget,
+        signing_key=signing_key,
+        plane_fixes=localization == "vision-model",
+        devices_key=devices.session_key,
+        sim_clock=s.clock.now,
+        sim_sleep=s.clock.sleep,
+        dds_domain=None if dds is None else dds.domain_id,
+        dds_namespace="" if dds is None else dds.namespace_of(instance),
+    )
+    mission.start()
+    return mission
+
+
+def _teardown(s: _Session, stop_timeout_s: float) -> tuple[dict[str, Any], Any]:
+    """Stop everything ``s`` started, PX4 and the agent by their PIDs; the bridge's summary
+    and truth series, read before the bridge closes."""
+    s.clock.stop()
+    summary, truth = s.bridge.summary(), s.bridge.truth_series()
+    s.px4_gone = _exited(s.proc, 2.0 if s.ended == PX4_CLOSED else 0.0)
+    s.px4_exit = stop_process(s.proc, stop_timeout_s) if s.proc is not None else None
+    s.agent_exit = stop_process(s.agent, stop_timeout_s) if s.agent is not None else None
+    devices = s.bridge.devices
+    s.refused = devices.channel.refusal_text() if devices is not None else None
+    s.bridge.close()
+    if s.mission is not None:
+        s.mission.cancel.set()
+        s.mission.join(15.0)
+    return summary, truth
+
+
+def _write_run(
+    cfg: VehicleConfig,
+    s: _Session,
+    summary: dict[str, Any],
+    truth: Any,
+    out: Path,
+    px4_bin: Path | None,
+    airframe: str,
+    instance: int,
+    dds: DdsSetup | None,
+    plots: bool,
+    log: Log,
+) -> Px4RunResult:
+    """The run folder: truth series, the mission's folder, ULogs, EKF2's report, the summary
+    (physics' landings joined with what PX4 and the mission said) and its HTML report."""
+    from qr01.log.report import write_summary_report
+    from qr01.log.store import write_json, write_series
+
+    summary["interrupted"] = s.stop.is_set()
+    files = [write_series(truth, out / "truth.parquet")]
+    summary["px4"] = _px4_summary(s, px4_bin, airframe, instance, dds)
+    if s.mission is not None:
+        files += _fly_summary(s, s.mission, summary, plots)
+    if s.launch is not None:
+        ulogs = copy_ulogs(s.launch.workdir, out)
         files += ulogs
         summary["px4"]["ulogs"] = [p.name for p in ulogs]
         if ulogs:
             summary["px4"]["estimate"] = estimate_report(cfg, ulogs[0], truth, out, plots, log)
     files.append(write_json(summary, out / "summary.json"))
-    from qr01.log.report import write_summary_report
-
     files.append(write_summary_report(out, summary))
-    return Px4RunResult(summary, out, files, px4_exit)
+    return Px4RunResult(summary, out, files, s.px4_exit)
+
+
+def _px4_summary(
+    s: _Session, px4_bin: Path | None, airframe: str, instance: int, dds: DdsSetup | None
+) -> dict[str, Any]:
+    """The summary's ``px4`` section: the build, airframe, instance, ports and how it ended."""
+    started = s.launch is not None
+    px4: dict[str, Any] = {
+        "bin": str(px4_bin) if px4_bin is not None else None,
+        "autostart": s.launch.autostart_id if s.launch is not None else None,
+        "airframe": airframe if started else None,
+        "instance": instance if started else None,
+        "sim_port": s.bridge.port,
+        "offboard_port": OFFBOARD_PORT + instance if started else None,
+        "exit": s.px4_exit,
+        "exited_by_itself": s.px4_gone is not None,
+        "ended": s.ended,
+        "link": "mavlink" if dds is None else "dds",
+    }
+    if dds is not None:
+        px4["dds"] = {
+            "agent": str(dds.agent_bin),
+            "domain_id": dds.domain_id,
+            "port": dds.port,
+            "namespace": dds.namespace_of(instance),
+            "agent_exit": s.agent_exit,
+        }
+    return px4
+
+
+def _fly_summary(
+    s: _Session, mission: MissionThread, summary: dict[str, Any], plots: bool
+) -> list[Path]:
+    """Write the mission's run folder, put its ``fly`` section (and the vehicle's verdict
+    against the physics') into ``summary`` and say why the run aborted; the files written."""
+    from qr01.log.summary import verdict_agreement
+
+    files = mission.write(plots)
+    fly = mission.result.summary() if mission.result is not None else None
+    summary["fly"] = {
+        "run_folder": "fly",
+        "error": mission.error,
+        "aborted": fly["aborted"] if fly else None,
+        "success": fly["success"] if fly else False,
+        "waited_for_ready": mission.waited_ready,
+        # fly's clock is simulated time: a row of fly/timeseries.parquet at t is at
+        # truth.parquet's t0_sim + t; t0_wall is that instant on its "wall" column
+        "clock": "simulated" if mission.t0_sim is not None else "wall",
+        "t0_sim": mission.t0_sim,
+        "t0_wall": mission.t0_wall,
+    }
+    if fly is not None:
+        # the vehicle's own verdict (fly/summary.json) against the physics', plane by plane
+        summary["fly"]["onboard_verdict"] = verdict_agreement(summary["landings"], fly["landings"])
+    reason = mission.error or (fly["aborted"] if fly else "the mission did not run")
+    reason = _abort_reason(reason, s.px4_gone, s.refused, s.launch)
+    if reason and not s.stop.is_set():
+        summary["aborted"] = reason
+        summary["success"] = False
+    return files
 
 
 def _exited(proc: subprocess.Popen[bytes] | None, wait_s: float) -> int | None:
