@@ -231,6 +231,36 @@ def test_resume_runs_only_the_trials_not_done_on_px4(cfg, tmp_path, monkeypatch)
             run_campaign(cfg, store, workers=1)
 
 
+@pytest.mark.parametrize(
+    ("keep", "landed", "kept"),
+    [("failed", True, False), ("failed", False, True), ("all", True, True)],
+)
+def test_which_trial_folders_are_kept(cfg, tmp_path, monkeypatch, keep, landed, kept):
+    """A trial's folder (its ULog, console, fly/ run) stays if it failed, or with keep="all"
+    always; PX4's working folder and etc overlay never stay (the ULog was copied out)."""
+    import qr01.sim.px4_run as px4_run
+
+    params = _params(cfg)
+
+    def fake_run_px4(cfg_, scenario, out: Path, **kw: Any) -> Any:
+        for name in ("px4", "px4-etc", "fly"):
+            (out / name).mkdir(parents=True)
+        (out / "px4.ulg").write_bytes(b"ULog")
+        summary = _summary(cfg, params, 1)
+        summary["landings"][0] |= {"landed": landed, "failure": None if landed else "tipped"}
+        return px4_run.Px4RunResult(summary, out)
+
+    monkeypatch.setattr(px4_run, "run_px4", fake_run_px4)
+    row = cpx4.run_px4_trial(cfg, params, 1, 2, Path("/bin/true"), tmp_path, keep)
+    assert row["success"] == landed
+    folder = cpx4.trial_folder(tmp_path, 1)
+    assert folder.exists() == kept
+    if kept:
+        assert sorted(p.name for p in folder.iterdir()) == ["fly", "px4.ulg"]
+    with pytest.raises(ValueError, match="keep must be one of failed, all"):
+        Px4Setup(Path("/bin/true"), (2,), keep="none")
+
+
 # ------------------------------------------------------------------ the CLI
 
 
@@ -264,6 +294,8 @@ def test_cli_refuses_a_missing_or_non_executable_binary(tmp_path, capsys, monkey
     assert not out.exists()  # nothing written for rejected flags
     assert main(_campaign(out, "--px4-instances", "2")) == 2
     assert "--px4-instances needs --px4" in capsys.readouterr().err
+    assert main(_campaign(out, "--px4-keep", "all")) == 2
+    assert "--px4-keep needs --px4" in capsys.readouterr().err
 
 
 def test_cli_refuses_an_instance_that_is_taken(tmp_path, capsys):

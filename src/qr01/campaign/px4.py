@@ -49,6 +49,8 @@ SIMULATOR_TCP_PORT = 4560  # PX4: 4560 + instance (px4-rc.mavlinksim), px4_bridg
 #: and 13030 + N for the other links; 14550 the GCS it sends to; 8888 uXRCE-DDS)
 PX4_OTHER_PORTS = (18570, 14580, 14280, 13030)
 PX4_FIXED_PORTS = (14550, 8888)
+#: ``--px4-keep``: which trials keep their folder.
+PX4_KEEP = ("failed", "all")
 STOP_WAIT_S = 30.0  # wall time the workers get to stop their PX4 after SIGTERM
 
 
@@ -273,13 +275,15 @@ def run_px4_trial(
     instance: int,
     px4_bin: Path,
     campaign_dir: Path,
+    keep: str = "failed",
 ) -> Any:
     """Fly trial ``index`` on PX4 instance ``instance`` and return its row, or a
     :class:`~qr01.campaign.runner.TrialError` (raised, timed out, no outcome).
 
-    The trial's folder is removed if it succeeded, kept (without PX4's working folder) if
-    not. Raises :class:`~qr01.campaign.runner.TrialInterruptedError` when a signal stopped
-    the session: its partial result must not be stored.
+    The trial's folder is kept (without PX4's working folder) if it failed or errored, or
+    with ``keep="all"`` always; else removed. Raises
+    :class:`~qr01.campaign.runner.TrialInterruptedError` when a signal stopped the session:
+    its partial result must not be stored.
     """
     import resource
 
@@ -338,7 +342,8 @@ def run_px4_trial(
         raise
     except Exception as err:
         result = _trial_error(index, EXCEPTION, err, t0)
-    tidy_trial_folder(folder, keep=not (isinstance(result, dict) and result["success"]))
+    succeeded = isinstance(result, dict) and result["success"]
+    tidy_trial_folder(folder, keep=keep == "all" or not succeeded)
     return result
 
 
@@ -357,10 +362,17 @@ class Px4Setup:
         PX4 SITL's ``bin/px4`` (checked by :func:`qr01.sim.px4_sitl.resolve_px4_bin`).
     instances : tuple of int
         The instance numbers to use, one trial on each at a time.
+    keep : {"failed", "all"}
+        Which trials keep their folder (:func:`run_px4_trial`).
     """
 
     px4_bin: Path
     instances: tuple[int, ...]
+    keep: str = "failed"
+
+    def __post_init__(self) -> None:
+        if self.keep not in PX4_KEEP:
+            raise ValueError(f"keep must be one of {', '.join(PX4_KEEP)}, got {self.keep!r}")
 
     def rows(
         self, cfg: VehicleConfig, params: CampaignParams, indices: list[int], out: Path
@@ -391,8 +403,9 @@ def _stop_with_driver(driver_pid: int, period_s: float = 0.5) -> None:
 def _run_in_px4_worker(index: int, instance: int) -> Any:
     setup: Px4Setup = _WORKER["setup"]
     return run_px4_trial(
-        _WORKER["cfg"], _WORKER["params"], index, instance, setup.px4_bin, _WORKER["out"]
-    )
+        _WORKER["cfg"], _WORKER["params"], index, instance, setup.px4_bin, _WORKER["out"],
+        setup.keep,
+    )  # fmt: skip
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
@@ -476,6 +489,7 @@ def rtf_summary(table: Any) -> dict[str, Any]:
 
 
 __all__ = [
+    "PX4_KEEP",
     "InstancePool",
     "Px4Ports",
     "Px4Setup",

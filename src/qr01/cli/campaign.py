@@ -3,7 +3,8 @@
     qr01 campaign --trials N [--slope-deg A:B] [--wind-mps W] [--noise on|off]
                   [--gear linkage|kinematic] [--localization MODE] [--seed S]
                   [--workers K | --ray ADDRESS | --px4 [--px4-bin PATH]
-                  [--px4-instances K] [--px4-instance-base N]] --out DIR [--json]
+                  [--px4-instances K] [--px4-instance-base N] [--px4-keep failed|all]]
+                  --out DIR [--json]
                   [--allow-version-change]
 
 Run the same command again to resume an interrupted campaign; a resume also retries the
@@ -21,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from qr01.campaign.px4 import PX4_KEEP
 from qr01.campaign.scenarios import (
     IN_PROCESS,
     PX4,
@@ -125,6 +127,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="--px4: use instances N .. N+K-1 (default: the K lowest free ones)",
     )
     parser.add_argument(
+        "--px4-keep",
+        choices=PX4_KEEP,
+        default=None,
+        help="--px4: which trials keep their folder (ULog, console, fly/ run): the failed and "
+        "errored ones (default) or all",
+    )
+    parser.add_argument(
         "--out",
         type=folder,
         required=True,
@@ -178,6 +187,7 @@ def px4_setup_from_args(args: argparse.Namespace) -> Px4Setup | None:
         "--px4-bin": args.px4_bin,
         "--px4-instances": args.px4_instances,
         "--px4-instance-base": args.px4_instance_base,
+        "--px4-keep": args.px4_keep,
     }
     if not args.px4:
         given = [flag for flag, v in extra.items() if v is not None]
@@ -191,7 +201,7 @@ def px4_setup_from_args(args: argparse.Namespace) -> Px4Setup | None:
         check_loopback_only(False)
     except Px4RunError as err:
         raise CampaignError(str(err)) from None
-    return Px4Setup(px4_bin, tuple(instances))
+    return Px4Setup(px4_bin, tuple(instances), keep=args.px4_keep or "failed")
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
