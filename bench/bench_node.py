@@ -14,6 +14,11 @@ on a shared machine wall time is mostly the neighbours' load):
 3. **replay**: the recorded (frame, odometry) pairs through a fresh ``LegController`` in a
    tight loop, no wrappers, best of ``--repeats``: the leg controller's own cost per frame.
    The outputs are compared with the in-flight ones, so the replay checks determinism too.
+4. **bound**: the largest fraction of the physics limit (:mod:`qr01.campaign.throughput`) any
+   loop flying this node could reach if everything else in it (autopilot, estimator,
+   sensors, judge, series) cost nothing: raw ``mj_step``'s CPU seconds per simulated second
+   over those plus the node's, with the node as it costs in flight (pass 1) and warm (pass 3's
+   leg controller plus pass 1's mission calls). Issue 23 asks for 0.5.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import qr01.perception.estimate as est_mod
 import qr01.perception.plane as plane_mod
 import qr01.sim.run as run_mod
 from qr01.campaign.scenarios import CampaignParams, campaign_scenario, config_digest
+from qr01.campaign.throughput import raw_real_time_factor
 from qr01.config import VehicleConfig, load_config
 
 
@@ -50,13 +56,26 @@ def _trials(cfg: VehicleConfig, n: int) -> list[Any]:
     ]
 
 
-def _fly(cfg: VehicleConfig, scenarios: list[Any]) -> None:
-    for sc in scenarios:
-        run_mod.run_mission(cfg, sc, "linkage", localization="truth")
+def _fly(cfg: VehicleConfig, scenarios: list[Any]) -> float:
+    """Fly the scenarios; their simulated seconds."""
+    return sum(
+        run_mod.run_mission(cfg, sc, "linkage", localization="truth").sim_time_s for sc in scenarios
+    )
 
 
-def per_call(cfg: VehicleConfig, scenarios: list[Any]) -> list[tuple[Any, Any, Any, Any]]:
-    """Pass 1; returns the recorded (frame, odom, leg output) of every frame."""
+@dataclasses.dataclass
+class InFlight:
+    """Pass 1's record: every frame's (controller, frame, odom, leg output), the node's CPU
+    seconds in calls with and without a frame, and the simulated seconds flown."""
+
+    frames: list[tuple[Any, Any, Any, Any]]
+    cpu_frame_s: float
+    cpu_mission_s: float
+    sim_s: float
+
+
+def per_call(cfg: VehicleConfig, scenarios: list[Any]) -> InFlight:
+    """Pass 1."""
     step = node_mod.LandingNode.step
     update = leg_mod.LegController.update
     frames: list[tuple[Any, Any, Any, Any]] = []
@@ -82,13 +101,13 @@ def per_call(cfg: VehicleConfig, scenarios: list[Any]) -> list[tuple[Any, Any, A
         _patch(leg_mod.LegController, "update", record),
     ]
     try:
-        _fly(cfg, scenarios)
+        sim_s = _fly(cfg, scenarios)
     finally:
         for u in undo:
             u()
     for k, what in ((True, "with a frame"), (False, "without (mission)")):
         print(f"  step {what:18s} {n[k]:6d} calls  {1e6 * cpu[k] / max(n[k], 1):7.1f} us/call")
-    return frames
+    return InFlight(frames, cpu[True], cpu[False], sim_s)
 
 
 _PARTS = (
@@ -129,8 +148,8 @@ def split(cfg: VehicleConfig, scenarios: list[Any]) -> None:
             print(f"  {label:26s} {share:5.1f} %  {CALLS[label]:6d} calls  {us:6.1f} us/call")
 
 
-def replay(cfg: VehicleConfig, frames: list[tuple[Any, Any, Any, Any]], repeats: int) -> None:
-    """Pass 3."""
+def replay(cfg: VehicleConfig, frames: list[tuple[Any, Any, Any, Any]], repeats: int) -> float:
+    """Pass 3; the best pass's CPU seconds."""
     best = float("inf")
     for _ in range(repeats):
         owner, legs, outs = None, leg_mod.LegController(cfg), []
@@ -151,6 +170,23 @@ def replay(cfg: VehicleConfig, frames: list[tuple[Any, Any, Any, Any]], repeats:
         f"  LegController.update     {1e6 * best / len(frames):6.1f} us/frame (best of "
         f"{repeats}), outputs equal to the flight's: {same}"
     )
+    return best
+
+
+def bound(cfg: VehicleConfig, flight: InFlight, warm_leg_s: float) -> None:
+    """Pass 4."""
+    params = CampaignParams(1, 0, (0.0, 25.0), 2.0, True, "linkage", config_digest(cfg))
+    raw_rtf = raw_real_time_factor(cfg, params, clock=time.process_time)
+    physics = flight.sim_s / raw_rtf  # CPU s of mj_step alone for the same flight
+    for what, node in (
+        ("in flight", flight.cpu_frame_s + flight.cpu_mission_s),
+        ("warm", warm_leg_s + flight.cpu_mission_s),
+    ):
+        print(
+            f"  node {what:9s} {1e3 * node / flight.sim_s:6.2f} ms per simulated s against raw "
+            f"mj_step's {1e3 * physics / flight.sim_s:5.2f} ({raw_rtf:.0f}x real time): at most "
+            f"{100 * physics / (physics + node):4.1f} % of the physics limit"
+        )
 
 
 def main() -> None:
@@ -162,11 +198,13 @@ def main() -> None:
     scenarios = _trials(cfg, args.trials)
     print(f"truth, campaign trials 0..{args.trials - 1}")
     print("1. per call (LandingNode.step timed)")
-    frames = per_call(cfg, scenarios)
+    flight = per_call(cfg, scenarios)
     print("2. split (parts nest; each wrapper adds ~1 us per call)")
     split(cfg, scenarios)
     print("3. replay of the recorded frames")
-    replay(cfg, frames, args.repeats)
+    warm = replay(cfg, flight.frames, args.repeats)
+    print("4. bound: the physics-limit fraction of a loop that were mj_step and this node only")
+    bound(cfg, flight, warm)
 
 
 if __name__ == "__main__":
