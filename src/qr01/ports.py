@@ -45,6 +45,7 @@ __all__ = [
     "NO_TARGET_STATUS",
     "LegOutput",
     "LegStatus",
+    "MissionRecord",
     "Odometry",
     "PlaneEstimate",
     "PositionSetpoint",
@@ -823,14 +824,37 @@ class RecordTruth:
     vision: VisionRecord | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class MissionRecord:
+    """One mission tick as the observers get it (:meth:`RunObserver.on_record`).
+
+    Attributes
+    ----------
+    time_s : float
+        The loop's clock (s).
+    odom : Odometry
+        What the node flew on: the estimate, or the truth in truth mode (world ENU).
+    status : MissionStatus
+    leg : LegOutput or None
+        The leg controller's last output (None before the first frame).
+    truth : RecordTruth
+        What only the loop knows (the simulator's truth when there is one).
+    """
+
+    time_s: float
+    odom: Odometry
+    status: MissionStatus
+    leg: LegOutput | None
+    truth: RecordTruth
+
+
 class RunObserver:
     """Base class of everything that watches a run (MCAP, time series, video, viewer): the
     hooks do nothing; a subclass overrides the ones it needs.
 
     ``on_start(info)`` once with the :class:`RunInfo`; ``on_frame(t, frame, leg)`` after each
-    ToF frame and leg-controller update; ``on_record(t, odom, status, leg, truth)`` at the
-    mission rate, with the :class:`MissionStatus` and the :class:`RecordTruth` (what only
-    the loop knows, the simulator's truth when there is one); ``on_finish(result)`` once.
+    ToF frame and leg-controller update; ``on_record(rec)`` at the mission rate, with a
+    :class:`MissionRecord`; ``on_finish(result)`` once.
     Observers must not change the run: a run with observers equals one without.
 
     A subclass that defines an ``on_*`` method that is not a hook (a misspelt ``on_recrod``
@@ -855,15 +879,8 @@ class RunObserver:
     def on_frame(self, t: float, frame: ToFFrame, leg: LegOutput) -> None:
         """A ToF frame went through the leg controller at ``t`` (the loop's clock, s)."""
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
-        """A mission tick at ``t`` (s): the odometry the node flew on (world ENU)."""
+    def on_record(self, rec: MissionRecord) -> None:
+        """A mission tick: ``rec.time_s`` (s), the odometry the node flew on (world ENU)."""
 
     def on_finish(self, result: RunResult) -> None:
         """The run is over: ``result`` is its :class:`qr01.log.summary.RunResult`."""

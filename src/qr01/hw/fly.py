@@ -29,7 +29,15 @@ from qr01.control.node import LandingNode
 from qr01.hw.realtime import ObserverThread, TickStats, ToFReader
 from qr01.log.series import SeriesRecorder
 from qr01.log.summary import OnboardJudge, RunResult
-from qr01.ports import RecordTruth, RunInfo, RunObserver, ServoSink, ToFSource, notify
+from qr01.ports import (
+    MissionRecord,
+    RecordTruth,
+    RunInfo,
+    RunObserver,
+    ServoSink,
+    ToFSource,
+    notify,
+)
 
 Clock = Callable[[], float]
 # plane fixes while standing on a landed plane (Hz): EKF2 starts EV fusion only on samples
@@ -237,9 +245,10 @@ def _tick(
     judge.observe(t, status.target_index, link.armed, link.landed, odom, out.leg)
     i = min(status.target_index, len(planes) - 1)
     truth = RecordTruth(link.armed, planes[i].slope_deg, planes[i].aspect_deg % 360.0)
-    series.on_record(t, odom, status, out.leg, truth)
+    rec = MissionRecord(t, odom, status, out.leg, truth)
+    series.on_record(rec)
     if observers:
-        notify(observers, "on_record", t, odom, status, out.leg, truth)
+        notify(observers, "on_record", rec)
     if report is not None:
         report([a.to_json() for a in node.attempts])
     return frame is not None

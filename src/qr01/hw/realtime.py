@@ -30,10 +30,7 @@ from typing import Any
 import numpy as np
 
 from qr01.ports import (
-    LegOutput,
-    MissionStatus,
-    Odometry,
-    RecordTruth,
+    MissionRecord,
     RunObserver,
     ToFFrame,
     ToFSource,
@@ -186,15 +183,8 @@ class ObserverThread(RunObserver):
     def on_frame(self, t: float, frame: ToFFrame, leg: Any) -> None:
         self._put("on_frame", (t, frame, leg))
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
-        self._put("on_record", (t, odom, status, leg, truth))
+    def on_record(self, rec: MissionRecord) -> None:
+        self._put("on_record", (rec,))
 
     def on_finish(self, result: Any, timeout_s: float = 30.0) -> None:
         self.queue.put(_Stop())  # blocking: the loop is over, everything queued is written

@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth
+from qr01.ports import MissionRecord
 from qr01.sim.sim_world import SimObserver
 from qr01.sim.simulator import Simulator
 
@@ -66,15 +66,8 @@ class LoadProbe(SimObserver):
     def on_simulator(self, sim: Simulator) -> None:
         self.attach(sim)
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
-        self._phase, self._target = status.phase, status.target_index
+    def on_record(self, rec: MissionRecord) -> None:
+        self._phase, self._target = rec.status.phase, rec.status.target_index
 
     # ------------------------------------------------------------------ probe
     def attach(self, sim: Simulator) -> None:

@@ -96,7 +96,13 @@ from qr01.log.ros_msgs import (
     vec,
 )
 from qr01.perception.zones import ZoneGeometry
-from qr01.ports import LegOutput, MissionStatus, RecordTruth, RunObserver, ToFFrame, VisionRecord
+from qr01.ports import (
+    LegOutput,
+    MissionRecord,
+    RunObserver,
+    ToFFrame,
+    VisionRecord,
+)
 from qr01.world import PLANE_THICKNESS_M
 
 # ------------------------------------------------------------------ the recorder
@@ -333,14 +339,13 @@ class McapRecorder(RunObserver):
         )
 
     # ---------------------------------------------------------------- per record
-    def on_record(
-        self, t: float, odom: Any, status: MissionStatus, leg: Any, truth: RecordTruth
-    ) -> None:
+    def on_record(self, rec: MissionRecord) -> None:
         """Odometry, TF, servo state, mission phase and the legs, at the mission rate.
 
         Without the simulator's servo and leg angles (a real vehicle) the commanded servo
         angle stands in and the leg angles are NaN.
         """
+        t, odom, leg, truth = rec.time_s, rec.odom, rec.leg, rec.truth
         w = odom.angular_velocity_radps
         sd = truth.position_sd_m
         est = self._odometry_msg(t, odom.position_m, odom.quat_wxyz, odom.velocity_mps, w, sd)
@@ -375,7 +380,7 @@ class McapRecorder(RunObserver):
                 "effort": [],
             },
         )
-        self._write("/mission/phase", t, {"data": status.phase})
+        self._write("/mission/phase", t, {"data": rec.status.phase})
         self._write("/vehicle/legs", t, self._legs(t, servo))
 
     def _odometry_msg(

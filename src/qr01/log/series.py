@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from qr01.control.mission import Phase
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
+from qr01.ports import MissionRecord, RecordTruth, RunObserver
 
 PHASES = [p.value for p in Phase]
 
@@ -103,15 +103,9 @@ class SeriesRecorder(RunObserver):
     def __init__(self) -> None:
         self.cols: dict[str, list[float]] = {c: [] for c in COLUMNS}
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
+    def on_record(self, rec: MissionRecord) -> None:
         """Append one row."""
+        t, odom, status, leg, truth = rec.time_s, rec.odom, rec.status, rec.leg, rec.truth
         p, v = odom.position_m, odom.velocity_mps
         n_targets = max(1, status.n_targets)
         row = {

@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from qr01.config import VehicleConfig
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
+from qr01.ports import MissionRecord, RunObserver
 from qr01.sim.px4_estimate import estimate_report
 from qr01.sim.px4_sitl import (
     DEVICES_PORT,
@@ -131,15 +131,8 @@ class _Progress(RunObserver):
     def __init__(self) -> None:
         self.phase, self.target = "", 0
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
-        self.phase, self.target = status.phase, status.target_index + 1
+    def on_record(self, rec: MissionRecord) -> None:
+        self.phase, self.target = rec.status.phase, rec.status.target_index + 1
 
 
 class MissionThread(threading.Thread):

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunInfo
+from qr01.ports import LegOutput, MissionRecord, RunInfo
 from qr01.sim.gl import SNAPSHOT_SIZE, VIDEO_SIZE, OffscreenRenderer
 from qr01.sim.scene import (
     LEGEND,
@@ -166,16 +166,9 @@ class VideoRecorder(SimObserver):
             self._writer.add(rgb)
             self.frames_written += 1
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
+    def on_record(self, rec: MissionRecord) -> None:
         """Watch the mission phase and take the snapshots at its transitions."""
-        phase, plane = status.phase, status.target_index
+        t, phase, plane = rec.time_s, rec.status.phase, rec.status.target_index
         before, self._phase, self._plane = self._phase, phase, plane
         if phase == before:
             if phase == "rest":

@@ -29,6 +29,7 @@ from qr01.control.node import LandingNode, NodeOutput
 from qr01.log.series import PHASES, SeriesRecorder
 from qr01.log.summary import LandingOutcome, OnboardJudge, RunResult
 from qr01.ports import (
+    MissionRecord,
     Odometry,
     PositionSetpoint,
     RecordTruth,
@@ -303,6 +304,7 @@ def _on_tick(
     )
     if nav is not None:
         truth = nav.record(truth, sim.odometry())
-    series.on_record(t, odom, out.status, out.leg, truth)
+    rec = MissionRecord(t, odom, out.status, out.leg, truth)
+    series.on_record(rec)
     if observers:
-        notify(observers, "on_record", t, odom, out.status, out.leg, truth)
+        notify(observers, "on_record", rec)

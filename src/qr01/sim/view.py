@@ -16,7 +16,7 @@ from typing import Any
 
 from qr01.config import VehicleConfig
 from qr01.perception.frame import ToFFrame
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunInfo
+from qr01.ports import LegOutput, MissionRecord, RunInfo
 from qr01.sim.sim_world import SimObserver
 from qr01.sim.simulator import Simulator
 
@@ -103,16 +103,11 @@ class ViewerFollower(SimObserver):
         """Keep the latest frame and controller output for the scene aids."""
         self._frame, self._leg = frame, leg
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
+    def on_record(self, rec: MissionRecord) -> None:
         """Copy the state into the viewer, draw the aids, keep pace; stop if it was closed."""
         import mujoco
+
+        t, odom, status = rec.time_s, rec.odom, rec.status
 
         from qr01.sim.scene import LEGEND, decorate_tof, plane_disc, status_lines, zone_points
 
