@@ -11,6 +11,7 @@ plots and Parquet), radians otherwise.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -60,6 +61,17 @@ COLUMNS = (
     "vision_valid",
     "vision_tags",
 )
+
+
+def column_arrays(cols: Mapping[str, Sequence[float]]) -> dict[str, np.ndarray]:
+    """Growing columns as float arrays of one length, shape (n,) each.
+
+    A signal raises KeyboardInterrupt between any two bytecodes, so a run stopped by Ctrl-C or
+    SIGTERM can leave its last row appended to some columns only; that row is dropped here,
+    so that an interrupted run still writes a valid table with every whole row.
+    """
+    n = min((len(v) for v in cols.values()), default=0)
+    return {c: np.asarray(v[:n], dtype=float) for c, v in cols.items()}
 
 
 def _nan(v: float | None) -> float:
@@ -137,5 +149,5 @@ class SeriesRecorder(RunObserver):
             self.cols[c].append(float(row[c]) if c in row else math.nan)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The columns as float arrays."""
-        return {c: np.asarray(v, dtype=float) for c, v in self.cols.items()}
+        """The columns as float arrays (whole rows only: :func:`column_arrays`)."""
+        return column_arrays(self.cols)

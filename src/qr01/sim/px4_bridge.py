@@ -55,6 +55,7 @@ from qr01.config import VehicleConfig
 from qr01.hw.devices import DEVICES_PORT
 from qr01.hw.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
 from qr01.hw.mavlink_link import mavlink2_common
+from qr01.log.series import column_arrays
 from qr01.log.summary import build_summary
 from qr01.sim.device_server import DeviceServer
 from qr01.sim.model import RAY_GEOMGROUP
@@ -640,7 +641,7 @@ class Px4Bridge:
             (rad/s), ``tilt_deg``, ``armed`` (PX4's armed bit, 0/1) and ``thrust_n`` (sum of
             the rotor thrust commands, N).
         """
-        return {c: np.asarray(v, dtype=float) for c, v in self._truth.items()}
+        return column_arrays(self._truth)
 
     def _await_answer(self, t_us: int, block: bool) -> bool:
         if not block:
