@@ -5,6 +5,9 @@ STAMP := $(VENV)/.installed-dev
 # The versions the tests were run with (pyproject.toml keeps lower bounds for library users).
 LOCK := requirements-dev.lock
 PYTEST_ARGS ?=
+# one pytest worker per core, at most 4, each taking whole test files (module fixtures are
+# built once): `make test PYTEST_WORKERS=0` runs them in this process, one after another
+PYTEST_WORKERS ?= auto --maxprocesses 4 --dist loadfile
 
 .PHONY: run video design test lint typecheck bench lock lock-upgrade references clean
 
@@ -32,7 +35,7 @@ typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
 test: lint typecheck
-	$(VENV)/bin/pytest $(PYTEST_ARGS)
+	$(VENV)/bin/pytest -n $(PYTEST_WORKERS) $(PYTEST_ARGS)
 
 # the PX4 benches need a PX4 build and a loopback-only network namespace (root): by hand,
 # with the commands in their docstrings (docs/px4.md, docs/ros2.md)
