@@ -199,3 +199,45 @@ def test_quaternion_helpers_round_trip():
     np.testing.assert_allclose(quat_to_rotvec(quat_from_rotvec(r)), r, atol=1e-12)
     q = quat_mul(quat_from_rotvec(r), quat_conj(quat_from_rotvec(r)))
     np.testing.assert_allclose(q, (1, 0, 0, 0), atol=1e-12)
+
+
+def _hover_dead_reckoning(est: Estimator, rng: np.random.Generator, seconds: float) -> None:
+    """Hover at rest, level, no aiding: IMU white noise only (the simulated IMU's densities)."""
+    f_sd, w_sd = ACC_DENSITY / math.sqrt(DT), GYRO_DENSITY / math.sqrt(DT)
+    for _ in range(round(seconds * IMU_HZ)):
+        acc = np.array([0.0, 0.0, GRAVITY_MPS2]) + f_sd * rng.standard_normal(3)
+        est.predict(DT, tuple(acc), tuple(w_sd * rng.standard_normal(3)))
+
+
+def test_blind_drift_is_the_imus_own():
+    """Dead-reckoning without aiding (the blind phase of a vision landing, docs/campaign.md)
+    drifts as inertial error theory says the IMU's white noise makes it, no more: per
+    horizontal axis the gyro's angle random walk q_g tilts the specific force g, so
+    var(p(T)) = (g q_g)^2 T^5 / 20 + q_a^2 T^3 / 3 (the accelerometer's velocity random walk).
+    200 flights of 3 s, both horizontal axes: the sample sd within 15 % (its own sd is 3.5 %)."""
+    T, runs = 3.0, 200
+    rng = np.random.default_rng(11)
+    ends = []
+    for _ in range(runs):
+        est = Estimator(EstimatorConfig(), IMU_HZ)
+        est.initialize(0.0, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
+        _hover_dead_reckoning(est, rng, T)
+        ends.append(est.p[:2])
+    g_q = GRAVITY_MPS2 * GYRO_DENSITY
+    theory = math.sqrt(g_q**2 * T**5 / 20 + ACC_DENSITY**2 * T**3 / 3)
+    sd = float(np.sqrt(np.mean(np.square(ends))))
+    assert abs(sd / theory - 1.0) < 0.15, (sd, theory)  # theory 0.035 m
+
+
+def test_a_tilt_error_drifts_half_g_theta_t_squared():
+    """The other term of the blind drift: a tilt error theta at the last fix, hovering, moves
+    the estimate g theta T^2 / 2 (noiseless IMU; believed rolled by 3 mrad, level in truth,
+    the estimate accelerates toward +y)."""
+    theta, T = 3e-3, 3.0
+    est = Estimator(EstimatorConfig(), IMU_HZ)
+    est.initialize(0.0, (0.0, 0.0, 1.0), quat_from_rotvec((-theta, 0.0, 0.0)))
+    for _ in range(round(T * IMU_HZ)):
+        est.predict(DT, (0.0, 0.0, GRAVITY_MPS2), (0.0, 0.0, 0.0))
+    expected = 0.5 * GRAVITY_MPS2 * math.sin(theta) * T**2
+    assert est.p[1] == pytest.approx(expected, rel=0.01)
+    assert abs(est.p[0]) < 1e-9
