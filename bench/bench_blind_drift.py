@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from qr01.config import VehicleConfig, load_config
-from qr01.ports import LegOutput, MissionStatus, Odometry, RecordTruth, RunObserver
+from qr01.ports import MissionRecord, RunObserver
 
 Array = NDArray[np.float64]
 #: Touchdown: the first instant with the true vertical speed above this (m/s) ...
@@ -81,22 +81,16 @@ class _Recorder(RunObserver):
         self.descents: list[float] = []
         self._phase = ""
 
-    def on_record(
-        self,
-        t: float,
-        odom: Odometry,
-        status: MissionStatus,
-        leg: LegOutput | None,
-        truth: RecordTruth,
-    ) -> None:
+    def on_record(self, rec: MissionRecord) -> None:
+        odom, truth, t = rec.odom, rec.truth, rec.time_s
         pose = truth.pose
         est = [*odom.position_m, *odom.velocity_mps, *odom.quat_wxyz]
         self.rows.append([t, *est, *pose.position_m, *pose.velocity_mps, *pose.quat_wxyz])
         if truth.vision is not None and truth.vision.valid:
             self.fixes.append(float(truth.vision.time_s))
-        if status.phase == "descend" and self._phase != "descend":
+        if rec.status.phase == "descend" and self._phase != "descend":
             self.descents.append(t)
-        self._phase = status.phase
+        self._phase = rec.status.phase
 
     def track(self) -> Track:
         a = np.asarray(self.rows, dtype=float)
