@@ -2,7 +2,11 @@
 PX4's EKF2 on the same campaign trials.
 
     .venv/bin/python bench/bench_blind_drift.py --trials 0:6,0:40,0:41,0:60 \\
-        [--slope-deg 0:25] [--wind-mps 2] [--px4-runs DIR] [--run-px4 --instance 7] [--json]
+        [--slope-deg 0:25] [--wind-mps 2] [--px4-runs DIR] [--run-px4 --instance 7]
+        [--replay] [--imu-seeds N] [--json] [--out docs/bench/blind_drift.json]
+
+docs/bench/blind_drift.json: ``--trials 0:1,...,0:17,0:40,0:41,0:60 --px4-runs DIR --replay
+--imu-seeds 5`` (20 trials; PX4 runs at ``--speed 3``, instance 7; docs/localization.md).
 
 For every trial the in-process run is flown here (``run_mission``, ``--localization
 vision-model``, the very scenario of ``qr01 simulate --trial S:I``); the PX4 run is read
@@ -369,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--imu-seeds", type=int, default=0, help="N more in-process flights each")
     ap.add_argument("--config", type=Path)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", type=Path, help="also write the rows as JSON (docs/bench/...)")
     a = ap.parse_args(argv)
     cfg = load_config(a.config) if a.config else load_config()
     rows: list[dict[str, Any]] = []
@@ -378,6 +383,8 @@ def main(argv: list[str] | None = None) -> int:
             if not a.json:
                 print(_table(rows[-1:]).split("\n")[1], flush=True)
     print(json.dumps(rows, indent=1) if a.json else _table(rows))
+    if a.out is not None:
+        a.out.write_text(json.dumps(rows, indent=1) + "\n")
     return 0
 
 
