@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 
 from qr01.geometry import quat_from_matrix, quat_mul, quat_to_matrix
 from qr01.ports import PositionSetpoint
-from qr01.px4like.flight import FlightController, body_z_to_attitude
+from qr01.px4like.flight import FlightController, FlightGains, body_z_to_attitude
+from qr01.sim.px4_airframe import airframe_params
 from qr01.sim.model import hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
@@ -61,6 +62,32 @@ def test_yaw_step_is_rate_limited_and_converges(cfg):
     rate = np.max(np.abs(np.diff(yaw) / np.diff(t)))
     assert rate <= math.radians(200.0) * 1.05  # MC_YAWRATE_MAX
     assert math.degrees(yaw[-1]) == pytest.approx(90.0, abs=1.0)
+
+
+def test_yaw_ramp_lags_as_the_px4_airframe_attitude_gain(cfg):
+    """The mission slews its yaw set-point at MPC_YAWRAUTO_MAX and sends no yaw rate, so
+    neither autopilot has a yaw-rate feed-forward (PX4: YAW_RATE_IGNORE -> yawspeed NaN -> 0 in
+    PositionControl). A P attitude loop over a rate loop with integral action then lags a ramp
+    by rate / K in steady state, K the yaw gain MC_YAW_P (PX4 divides it by MC_YAW_WEIGHT and
+    the yaw error is weighted by it). K must be the one the PX4 SITL airframe sets: with
+    PX4's default 2.8 in process against the airframe's 4.0 the lag was 16 deg, not 11."""
+    params = {p.name: p.value for p in airframe_params(cfg)}
+    assert params["MC_YAW_P"] == 4.0  # PX4's airframe 4052_holybro_qav250, this vehicle
+    sim = Simulator(cfg, Scenario(planes=()), "kinematic")
+    fc = FlightController(airframe_of(sim), FlightGains.from_config(cfg.flight), position_every=5)
+    sim.reset(position_m=(0.0, 0.0, 2.0), thrust_n=hover_thrust_n(sim.model))
+    rate = math.radians(cfg.flight.yaw_rate_auto_max_dps)
+    lag = []
+    for k in range(round(4.0 / DT)):
+        yaw_sp = rate * k * DT
+        p, v, q, w = sim.state_lists()
+        sp = PositionSetpoint(np.array([0.0, 0.0, 2.0]), math.remainder(yaw_sp, math.tau))
+        sim.set_rotor_thrusts(fc.update(sp, p, v, q, w, DT))
+        sim.step(2)
+        lag.append(math.remainder(yaw_sp - sim.odometry().yaw_rad, math.tau))
+    steady = math.degrees(float(np.mean(lag[-round(1.5 / DT) :])))
+    expected = math.degrees(rate / params["MC_YAW_P"])
+    assert steady == pytest.approx(expected, rel=0.08)
 
 
 def test_hover_holds_position(cfg):

@@ -48,7 +48,10 @@ PX4_VERSION_CHECKED = "PX4-Autopilot main 02e73e3 (2026-03-02, v1.17 development
 OUTPUT_FUNCTION_MOTOR1 = 101
 GRAVITY = 9.81
 
-# PX4's own HolyBro QAV250 tuning (ROMFS/px4fmu_common/init.d/airframes/4052_holybro_qav250).
+# PX4's own HolyBro QAV250 tuning (ROMFS/px4fmu_common/init.d/airframes/4052_holybro_qav250):
+# its rate gains (normalised torque: they mean nothing to QR01's own rate loop). Its attitude
+# gains (MC_ROLL_P, MC_PITCH_P 8, MC_YAW_P 4) are the vehicle config's ``flight.att_p_per_s``,
+# which the in-process autopilot flies with too (ATTITUDE_GAINS).
 QAV250_GAINS: tuple[tuple[str, float], ...] = (
     ("MC_ROLLRATE_P", 0.076),
     ("MC_ROLLRATE_I", 0.3),
@@ -58,13 +61,13 @@ QAV250_GAINS: tuple[tuple[str, float], ...] = (
     ("MC_PITCHRATE_D", 0.0012),
     ("MC_YAWRATE_P", 0.25),
     ("MC_YAWRATE_I", 0.3),
-    ("MC_ROLL_P", 8.0),
-    ("MC_PITCH_P", 8.0),
-    ("MC_YAW_P", 4.0),
     ("MPC_THR_MIN", 0.05),
     ("MPC_Z_VEL_I_ACC", 1.7),
 )
 
+#: The attitude gains the airframe sets from the config (``flight.att_p_per_s``), so that PX4
+#: and the in-process autopilot fly with the same ones.
+ATTITUDE_GAINS = ("MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P")
 
 # ------------------------------------------------------------------------------ motor model
 
@@ -212,6 +215,7 @@ def airframe_params(
     out += [
         ParamValue(name, value, "PX4 airframe 4052_holybro_qav250") for name, value in QAV250_GAINS
     ]
+    out += [_from_table(cfg, name, "as QR01's autopilot (4052's)") for name in ATTITUDE_GAINS]
     if localization == "vision-model":
         from qr01.hw.vision_link import ekf2_vision_parameters
 
