@@ -222,10 +222,13 @@ def _nees_of_flight(cfg, monkeypatch) -> dict[str, np.ndarray]:
 def test_nees_on_a_simulated_flight_is_within_the_chi_square_bound(cfg, monkeypatch):
     """With the filter's noise matched to the simulated sensors, the mean NEES of position,
     velocity and both over a whole landing flight (vision in transit, blind over the plane)
-    lies inside the two-sided 95 % chi-square bound."""
+    lies inside the two-sided 95 % chi-square bound, for the three tests together
+    (Bonferroni: 0.05 / 3 each; one flight is one realisation, and three tests at 95 % each
+    would fail one flight in seven by chance)."""
+    alpha = 0.05 / 3
     for name, vals in _nees_of_flight(_matched(cfg), monkeypatch).items():
         k, n = (6 if name == "both" else 3), len(vals)
-        lo, hi = chi2.ppf(0.025, k * n) / n, chi2.ppf(0.975, k * n) / n
+        lo, hi = chi2.ppf(alpha / 2, k * n) / n, chi2.ppf(1 - alpha / 2, k * n) / n
         assert n >= 15
         assert lo < vals.mean() < hi, (name, vals.mean(), lo, hi)
 
