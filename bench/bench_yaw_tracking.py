@@ -23,6 +23,12 @@ lag while the set-point stands still (deg: a yaw oscillation shows here); ``yaw-
 the rms of the yaw's rate of change while the set-point stands still (deg/s). From the PX4
 ULog also: MC_YAW_P, and the largest |yaw_sp_move_rate| (the attitude controller's yaw-rate
 feed-forward, ``vehicle_attitude_setpoint``).
+
+Measured (2026-12-21; PX4 main 02e73e3 at ``--speed 3``, instance 7; ramp lag / hold rms in
+deg, per target): in process with PX4's default MC_YAW_P 2.8 the ramp lag was 16.1-16.6, with
+the QAV250's 4.0 (what PX4 SITL flies) 11.6-11.9; PX4 12.1-13.2, with a hold rms of 1.2-4.3
+deg and a yaw-rate rms of 17-59 deg/s (a yaw oscillation of the SITL airframe) against
+0.0-0.4 and 0.3-3.4 in process. The yaw-rate feed-forward was 0.0 in every PX4 run.
 """
 
 from __future__ import annotations

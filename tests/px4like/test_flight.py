@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from qr01.geometry import quat_from_matrix, quat_mul, quat_to_matrix
 from qr01.ports import PositionSetpoint
 from qr01.px4like.flight import FlightController, FlightGains, body_z_to_attitude
-from qr01.sim.px4_airframe import airframe_params
 from qr01.sim.model import hover_thrust_n
+from qr01.sim.px4_airframe import airframe_params
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Scenario
 
