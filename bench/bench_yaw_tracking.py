@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trials", default="0:6,0:40,0:41,0:60,thesis")
     ap.add_argument("--slope-deg", default="0:25")
     ap.add_argument("--wind-mps", type=float, default=2.0)
-    ap.add_argument("--in-runs", type=Path, required=True, help="in-process run folders")
+    ap.add_argument("--in-runs", type=Path, default=Path("runs/yaw"), help="in-process run folders")
     ap.add_argument("--px4-runs", type=Path, help="PX4 run folders (px4-S_I)")
     ap.add_argument("--run-px4", action="store_true", help="make the missing PX4 runs")
     ap.add_argument("--instance", type=int, default=7, help="PX4 instance for --run-px4")
