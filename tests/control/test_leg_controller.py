@@ -152,6 +152,28 @@ def test_too_high_holds_yaw(cfg0):
     assert out.yaw_target_rad == first.yaw_target_rad
 
 
+def test_a_yaw_target_no_frame_confirms_lapses(cfg0):
+    """A target set over one surface (the floor before take-off, the last plane) is held
+    through out-of-reach frames for yaw_target_hold_s, then lapses (None: the mission holds
+    its heading), and the next plane's is the heading across its slope nearest the vehicle's,
+    not the one nearest the old target. Before, the old target was kept and the approach to
+    the next plane began with a turn the wrong way (trial 0:6: -44 deg)."""
+    hold = cfg0.leg_control.yaw_target_hold_s
+    lc = LegController(cfg0)
+    near = _odom(yaw_deg=0.0)
+    first = lc.update(_frame(cfg0, near, 10.0, 0.0, t=0.0), near)  # downhill +x: -90 or +90
+    assert math.degrees(first.yaw_target_rad) == pytest.approx(-90.0, abs=0.5)
+    far = _odom(z=3.6)
+    held = lc.update(_frame(cfg0, far, 20.0, 180.0, t=0.5 * hold), far)
+    assert held.status in ("too_high", "no_estimate")
+    assert held.yaw_target_rad == first.yaw_target_rad
+    lapsed = lc.update(_frame(cfg0, far, 20.0, 180.0, t=1.5 * hold), far)
+    assert lapsed.yaw_target_rad is None
+    turned = _odom(yaw_deg=80.0)  # the next plane, seen heading 80 deg: +90 is 10 deg away
+    nxt = lc.update(_frame(cfg0, turned, 10.0, 0.0, t=2.0 * hold), turned)
+    assert math.degrees(nxt.yaw_target_rad) == pytest.approx(90.0, abs=0.5)
+
+
 def test_bad_frame_holds_last_outputs(cfg0):
     lc = LegController(cfg0)
     odom = _odom()

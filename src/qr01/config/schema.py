@@ -341,7 +341,19 @@ class LegControlConfig(_Section):
         2.0, ge=0.0, le=20.0, description="Refuse planes within this of the gear's limit."
     )
     useful_height_m: float = Field(
-        3.0, gt=0.0, le=10.0, description="Above this plane distance the yaw target is held."
+        3.0,
+        gt=0.0,
+        le=10.0,
+        description="Above this plane distance the yaw target is not updated (it lapses "
+        "after yaw_target_hold_s).",
+    )
+    yaw_target_hold_s: float = Field(
+        1.0,
+        gt=0.0,
+        le=30.0,
+        description="A yaw target no frame has confirmed for this long lapses (s): the mission "
+        "then holds its heading, and the next plane's target is the one nearest the heading, "
+        "not one left over from the floor or the last plane.",
     )
     freeze_below_m: float = Field(
         0.25,

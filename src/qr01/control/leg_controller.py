@@ -152,6 +152,7 @@ class LegController:
         self.on_plane_frames = max(1, round(lc.on_plane_s * cfg.tof.rate_hz))
         self.servo_cmd_rad = initial_servo_rad
         self.yaw_target_rad: float | None = None
+        self._yaw_target_s = -math.inf  # when a frame last set or confirmed the yaw target
         self._last_time: float | None = None
         self._held: tuple[float, float] | None = None
         self._frozen = False
@@ -172,9 +173,19 @@ class LegController:
         self.servo_cmd_rad += a * (target - self.servo_cmd_rad)
         return self.servo_cmd_rad
 
-    def _yaw_for(self, downhill_az: float, yaw_now: float) -> float:
+    def _yaw_target_at(self, t: float) -> float | None:
+        """The yaw target, or None once no frame has confirmed it for ``yaw_target_hold_s``:
+        a target set over the floor before take-off, or over the last plane, must not turn
+        the vehicle on its way to the next one."""
+        fresh = t - self._yaw_target_s <= self.cfg.leg_control.yaw_target_hold_s
+        return self.yaw_target_rad if fresh else None
+
+    def _set_yaw_target(self, t: float, yaw_rad: float) -> None:
+        self.yaw_target_rad, self._yaw_target_s = yaw_rad, t
+
+    def _yaw_for(self, downhill_az: float, ref: float) -> float:
+        """Of the two headings across the slope, the one nearer ``ref`` (rad)."""
         options = (wrap_pi(downhill_az - 0.5 * math.pi), wrap_pi(downhill_az + 0.5 * math.pi))
-        ref = self.yaw_target_rad if self.yaw_target_rad is not None else yaw_now
         return min(options, key=lambda y: abs(wrap_pi(y - ref)))
 
     def _output(
@@ -187,9 +198,8 @@ class LegController:
         aspect: float | None = None,
         distance: float | None = None,
     ) -> LegOutput:
-        return LegOutput(
-            t, self.servo_cmd_rad, self.yaw_target_rad, distance, slope, aspect, status, reason, est
-        )
+        yaw = self._yaw_target_at(t)
+        return LegOutput(t, self.servo_cmd_rad, yaw, distance, slope, aspect, status, reason, est)
 
     def update(self, frame: ToFFrame, odom: Odometry) -> LegOutput:
         """Process one frame; never raises on bad data (a bad frame holds the last outputs)."""
@@ -217,6 +227,8 @@ class LegController:
                 t, LegStatus.TOO_HIGH, f"plane {est.distance_m:.2f} m away", est, slope, aspect
             )
         if self._frozen:  # the gear is set: only the pad distance follows the (noisy) plane
+            if self.yaw_target_rad is not None:  # and the yaw target is held, not lapsed
+                self._yaw_target_s = t
             self._filter(self._frozen_target, t)
             self._last_time = t
             dist = pad_distance(self.geometry, self.cfg, self.servo_cmd_rad, est.normal, est.point)
@@ -237,10 +249,11 @@ class LegController:
             return self._output(t, LegStatus.OUT_OF_ENVELOPE, why, est, slope, aspect)
         # nearly level, the downhill direction is noise: hold the heading (with hysteresis)
         self.level = slope < (self.level_leave_rad if self.level else self.level_enter_rad)
+        held = self._yaw_target_at(t)
         if not self.level:
-            self.yaw_target_rad = self._yaw_for(downhill, odom.yaw_rad)
-        elif self.yaw_target_rad is None:
-            self.yaw_target_rad = odom.yaw_rad
+            self._set_yaw_target(t, self._yaw_for(downhill, odom.yaw_rad if held is None else held))
+        else:
+            self._set_yaw_target(t, odom.yaw_rad if held is None else held)
         self._filter(self._servo_for(est.normal), t)
         self._held = (slope, aspect)
         self._last_time = t
