@@ -24,7 +24,7 @@ from rich.console import Console
 from rich.table import Table
 
 from qr01.config import load_config
-from qr01.px4like.flight import FlightController, PositionSetpoint
+from qr01.px4like.flight import FlightController, FlightGains, PositionSetpoint
 from qr01.sim.model import build, hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.world import Plane, Scenario
@@ -57,7 +57,8 @@ def flight_rtf(gear: str, control_hz: float, seconds: float, descend: bool) -> f
     sim = Simulator(cfg, Scenario(planes=(plane,), tof_noise=True), gear)  # type: ignore[arg-type]
     nstep = round(1.0 / control_hz / PHYSICS_DT)
     dt = nstep * PHYSICS_DT
-    fc = FlightController(airframe_of(sim), position_every=max(1, round(control_hz / 50)))
+    gains = FlightGains.from_config(cfg.flight)
+    fc = FlightController(airframe_of(sim), gains, position_every=max(1, round(control_hz / 50)))
     sim.reset(position_m=(0.0, 0.0, 2.5), thrust_n=hover_thrust_n(sim.model))
     sp = PositionSetpoint(np.array([0.0, 0.0, 2.5]))
     tof_every = max(1, round(1.0 / cfg.tof.rate_hz / dt))

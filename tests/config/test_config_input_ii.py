@@ -156,7 +156,7 @@ def test_pad_friction_decides_whether_the_vehicle_slides(cfg, slope_deg):
 def test_min_motor_speed_is_the_armed_idle(cfg):
     """An armed rotor never turns slower than propulsion.min_motor_speed_rad_s: the mixer's
     floor is k_T * w_min^2 (it had no effect on the in-process simulation)."""
-    from qr01.px4like.flight import FlightController
+    from qr01.px4like.flight import FlightController, FlightGains
     from qr01.sim.simulator import Simulator, airframe_of
     from qr01.world import thesis_world
 
@@ -165,7 +165,7 @@ def test_min_motor_speed_is_the_armed_idle(cfg):
     air = airframe_of(Simulator(c, thesis_world(0)))
     t_idle = c.propulsion.thrust_coeff_n_per_rad2_s2 * w_min**2
     assert air.min_thrust_n == pytest.approx(t_idle, rel=1e-12)
-    ctl = FlightController(air)
+    ctl = FlightController(air, FlightGains.from_config(c.flight))
     for collective, torque in [
         (0.0, (0.0, 0.0, 0.0)),
         (1.0, (0.05, -0.05, 0.02)),

@@ -22,7 +22,7 @@ DT = 0.004
 
 def _step_response(cfg, axis: int, amp: float, yaw: float = 0.0, seconds: float = 10.0):
     sim = Simulator(cfg, Scenario(planes=()), "kinematic")
-    fc = FlightController(airframe_of(sim), position_every=5)
+    fc = FlightController(airframe_of(sim), FlightGains.from_config(cfg.flight), position_every=5)
     sim.reset(position_m=(0.0, 0.0, 2.0), thrust_n=hover_thrust_n(sim.model))
     sp = PositionSetpoint(np.array([0.0, 0.0, 2.0]), yaw)
     sp.position_m[axis] += amp
@@ -126,7 +126,7 @@ def test_quaternion_matrix_round_trip(q):
 
 def test_allocation_reproduces_wrench(cfg):
     sim = Simulator(cfg, Scenario(planes=()), "kinematic")
-    fc = FlightController(airframe_of(sim))
+    fc = FlightController(airframe_of(sim), FlightGains.from_config(cfg.flight))
     u = fc.allocate(6.0, (0.05, -0.03, 0.01))
     wrench = fc.air.allocation() @ np.array(u)
     np.testing.assert_allclose(wrench, [6.0, 0.05, -0.03, 0.01], atol=1e-12)

@@ -12,7 +12,7 @@ import pytest
 from qr01.config import override
 from qr01.gear.linkage import LinkageGeometry, forward
 from qr01.ports import PositionSetpoint
-from qr01.px4like.flight import FlightController
+from qr01.px4like.flight import FlightController, FlightGains
 from qr01.sim.model import RAY_GEOMGROUP, build, hover_thrust_n
 from qr01.sim.simulator import Simulator, airframe_of
 from qr01.sim.stand import run_stand
@@ -84,7 +84,7 @@ def test_hover_thrust_balances_weight(cfg, gear):
     t_hover = hover_thrust_n(sim.model)
     total_mass = float(np.sum(sim.model.body_mass))
     assert 4 * t_hover == pytest.approx(total_mass * 9.81)
-    fc = FlightController(airframe_of(sim), position_every=5)
+    fc = FlightController(airframe_of(sim), FlightGains.from_config(cfg.flight), position_every=5)
     sim.reset(position_m=(0.0, 0.0, 1.0), thrust_n=t_hover)
     sp = PositionSetpoint(np.array([0.0, 0.0, 1.0]))
     for _ in range(2000):
@@ -196,7 +196,7 @@ def test_fails_well_beyond_envelope(cfg):
 def _trajectory(cfg, seed: int) -> np.ndarray:
     wind = Wind(mean_mps=(1.0, 0.5, 0.0), gust_sigma_mps=0.8)
     sim = Simulator(cfg, Scenario(planes=(Plane(20, 40, (0, 0, 0.3)),), wind=wind, seed=seed))
-    fc = FlightController(airframe_of(sim), position_every=5)
+    fc = FlightController(airframe_of(sim), FlightGains.from_config(cfg.flight), position_every=5)
     sim.reset(position_m=(0.0, 0.0, 1.2), thrust_n=hover_thrust_n(sim.model))
     sp = PositionSetpoint(np.array([0.3, 0.0, 1.0]), yaw_rad=0.4)
     out = []

@@ -64,9 +64,9 @@ class FlightGains:
     rate_i_limit: float
 
     @classmethod
-    def from_config(cls, f: FlightConfig | None = None) -> FlightGains:
-        """From the config's ``flight`` section (default: its defaults, PX4's)."""
-        f = f or FlightConfig()
+    def from_config(cls, f: FlightConfig) -> FlightGains:
+        """From a vehicle config's ``flight`` section (the schema's defaults are PX4's, not
+        the vehicle's: ``qav250.toml`` sets the QAV250 airframe's attitude gains)."""
         return cls(
             pos_xy_p=f.pos_xy_p_per_s,
             pos_z_p=f.pos_z_p_per_s,
@@ -150,13 +150,11 @@ class FlightController:
     gyro rate, IMU_GYRO_RATEMAX = 400 Hz by default; position loop at the estimator's 50-100 Hz).
     """
 
-    def __init__(
-        self, airframe: Airframe, gains: FlightGains | None = None, position_every: int = 1
-    ):
+    def __init__(self, airframe: Airframe, gains: FlightGains, position_every: int = 1):
         if position_every < 1:
             raise ValueError(f"position_every must be >= 1, got {position_every}")
         self.air = airframe
-        self.gains = gains or FlightGains.from_config()  # (a setter: derives the constants)
+        self.gains = gains  # (a setter: derives the constants)
         self.position_every = position_every
         inv = np.linalg.inv(airframe.allocation())
         # columns of the inverse allocation as float tuples for the hot path
