@@ -250,10 +250,8 @@ class LegController:
         # nearly level, the downhill direction is noise: hold the heading (with hysteresis)
         self.level = slope < (self.level_leave_rad if self.level else self.level_enter_rad)
         held = self._yaw_target_at(t)
-        if not self.level:
-            self._set_yaw_target(t, self._yaw_for(downhill, odom.yaw_rad if held is None else held))
-        else:
-            self._set_yaw_target(t, odom.yaw_rad if held is None else held)
+        ref = odom.yaw_rad if held is None else held  # a lapsed target: from the heading
+        self._set_yaw_target(t, ref if self.level else self._yaw_for(downhill, ref))
         self._filter(self._servo_for(est.normal), t)
         self._held = (slope, aspect)
         self._last_time = t
