@@ -448,6 +448,9 @@ class _Session:
     launch: Px4Launch | None
     bridge: Any  # Px4Bridge (imported late: it pulls in MuJoCo)
     clock: SimClock
+    out: Path  # the run folder
+    instance: int
+    dds: DdsSetup | None  # the uXRCE-DDS link, or None for MAVLink
     stop: threading.Event = field(default_factory=threading.Event)
     proc: subprocess.Popen[bytes] | None = None
     agent: subprocess.Popen[bytes] | None = None
@@ -527,29 +530,28 @@ def _run_claimed(
         truth_hz=TRUTH_HZ,
         localization=localization,
     )
-    s = _Session(launch, bridge, SimClock(lambda: bridge.sim.time_s))
+    s = _Session(launch, bridge, SimClock(lambda: bridge.sim.time_s), out, instance, dds)
     with _signals_set(s.stop):
         try:
-            _start_processes(s, out, instance, dds, log)
+            _start_processes(s, log)
             s.ended = _connect(bridge, s.proc, s.stop, boot_timeout_s, launch, bridge_only)
             if not s.ended:
                 log("PX4 connected; lockstep")
-                s.mission = _start_mission(
-                    s, cfg, scenario, out, instance, budget, signing_key, localization, dds
-                )
+                s.mission = _start_mission(s, cfg, scenario, budget, signing_key, localization)
                 s.ended = _lockstep(bridge, s.proc, s.mission, s.stop, budget, log, s.clock)
         finally:
             summary, truth = _teardown(s, stop_timeout_s)
     log(f"session over: {s.ended}")
-    return _write_run(cfg, s, summary, truth, out, px4_bin, airframe, instance, dds, plots, log)
+    return _write_run(cfg, s, summary, truth, px4_bin, airframe, plots, log)
 
 
-def _start_processes(s: _Session, out: Path, instance: int, dds: DdsSetup | None, log: Log) -> None:
-    """The XRCE-DDS agent (``dds``), then PX4 (unless the user starts it: bridge only)."""
+def _start_processes(s: _Session, log: Log) -> None:
+    """The XRCE-DDS agent (``s.dds``), then PX4 (unless the user starts it: bridge only)."""
+    dds, instance = s.dds, s.instance
     if dds is not None:
         from qr01.sim.px4_dds import start_agent
 
-        s.agent = start_agent(dds, out / "xrce_agent.log")
+        s.agent = start_agent(dds, s.out / "xrce_agent.log")
         log(
             f"XRCE-DDS agent started (pid {s.agent.pid}) on udp {dds.port}, "
             f"domain {dds.domain_id}, namespace {dds.namespace_of(instance) or '(none)'}"
@@ -568,25 +570,22 @@ def _start_mission(
     s: _Session,
     cfg: VehicleConfig,
     scenario: Scenario,
-    out: Path,
-    instance: int,
     budget: float,
     signing_key: bytes | None,
     localization: str,
-    dds: DdsSetup | None,
 ) -> MissionThread | None:
-    """``qr01 fly``'s mission in a thread on instance ``instance``'s offboard port and the
-    bridge's device port, on simulated time; None when PX4 is the user's (bridge only)."""
-    launch, devices = s.launch, s.bridge.devices
+    """``qr01 fly``'s mission in a thread on the instance's offboard port and the bridge's
+    device port, on simulated time; None when PX4 is the user's (bridge only)."""
+    launch, devices, dds = s.launch, s.bridge.devices, s.dds
     if launch is None or devices is None:
         return None
     mission = MissionThread(
         cfg,
         scenario.planes,
         scenario.seed,
-        f"udpin:127.0.0.1:{OFFBOARD_PORT + instance}",
+        f"udpin:127.0.0.1:{OFFBOARD_PORT + s.instance}",
         devices.port,
-        out / "fly",
+        s.out / "fly",
         lambda: console_has(launch.console_log, READY_TEXT),
         max_time_s=budget,
         signing_key=signing_key,
@@ -595,7 +594,7 @@ def _start_mission(
         sim_clock=s.clock.now,
         sim_sleep=s.clock.sleep,
         dds_domain=None if dds is None else dds.domain_id,
-        dds_namespace="" if dds is None else dds.namespace_of(instance),
+        dds_namespace="" if dds is None else dds.namespace_of(s.instance),
     )
     mission.start()
     return mission
@@ -623,11 +622,8 @@ def _write_run(
     s: _Session,
     summary: dict[str, Any],
     truth: Any,
-    out: Path,
     px4_bin: Path | None,
     airframe: str,
-    instance: int,
-    dds: DdsSetup | None,
     plots: bool,
     log: Log,
 ) -> Px4RunResult:
@@ -636,9 +632,10 @@ def _write_run(
     from qr01.log.report import write_summary_report
     from qr01.log.store import write_json, write_series
 
+    out = s.out
     summary["interrupted"] = s.stop.is_set()
     files = [write_series(truth, out / "truth.parquet")]
-    summary["px4"] = _px4_summary(s, px4_bin, airframe, instance, dds)
+    summary["px4"] = _px4_summary(s, px4_bin, airframe)
     if s.mission is not None:
         files += _fly_summary(s, s.mission, summary, plots)
     if s.launch is not None:
@@ -652,11 +649,9 @@ def _write_run(
     return Px4RunResult(summary, out, files, s.px4_exit)
 
 
-def _px4_summary(
-    s: _Session, px4_bin: Path | None, airframe: str, instance: int, dds: DdsSetup | None
-) -> dict[str, Any]:
+def _px4_summary(s: _Session, px4_bin: Path | None, airframe: str) -> dict[str, Any]:
     """The summary's ``px4`` section: the build, airframe, instance, ports and how it ended."""
-    started = s.launch is not None
+    started, instance, dds = s.launch is not None, s.instance, s.dds
     px4: dict[str, Any] = {
         "bin": str(px4_bin) if px4_bin is not None else None,
         "autostart": s.launch.autostart_id if s.launch is not None else None,
