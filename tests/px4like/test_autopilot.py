@@ -114,14 +114,20 @@ def test_offboard_loss_returns_home_and_lands_by_default(cfg):
     assert np.hypot(*(sim.odometry().position_m[:2] - home[:2])) < 0.6
 
 
-def _touchdown(cfg, descent_mps, seconds=8.0):
-    """Descend onto the floor at a commanded speed and keep commanding it; landed?"""
+def _hover_at_0_6_m(cfg):
+    """Armed in offboard, hovering 0.6 m above the floor: (sim, autopilot)."""
     sim, ap = _setup(cfg)
     _fly(cfg, 1.2, ap, sim)
     sp = PositionSetpoint(np.array([0.0, 0.0, 0.6]))
     ap.send_setpoint(sp, sim.time_s)
     assert ap.set_offboard(sim.time_s) and ap.arm()
     _fly(cfg, 4.0, ap, sim, sp)
+    return sim, ap
+
+
+def _touchdown(cfg, descent_mps, seconds=8.0):
+    """Descend onto the floor at a commanded speed and keep commanding it; landed?"""
+    sim, ap = _hover_at_0_6_m(cfg)
     down = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, -descent_mps]))
     _fly(cfg, seconds, ap, sim, down)
     return ap.landed, ap.disarm()
@@ -140,12 +146,7 @@ def test_the_land_detector_needs_a_commanded_descent_as_px4s(cfg):
 def _land_and_watch(cfg, seconds=8.0):
     """Take off to 0.6 m, descend at the mission's touchdown speed onto the floor; the times
     at which 'landed' came and the autopilot disarmed itself (None: it did not)."""
-    sim, ap = _setup(cfg)
-    _fly(cfg, 1.2, ap, sim)
-    sp = PositionSetpoint(np.array([0.0, 0.0, 0.6]))
-    ap.send_setpoint(sp, sim.time_s)
-    assert ap.set_offboard(sim.time_s) and ap.arm()
-    _fly(cfg, 4.0, ap, sim, sp)
+    sim, ap = _hover_at_0_6_m(cfg)
     assert not ap.landed
     down = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, -0.5]))
     landed_at = disarmed_at = None
