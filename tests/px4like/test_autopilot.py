@@ -186,12 +186,7 @@ def _tilt_after_contact_with_a_drifting_setpoint(cfg, offset_m=1.0, seconds=2.0)
     """Descend onto the floor; once in ground contact, move the horizontal set-point
     ``offset_m`` away, as an estimate dead-reckoning over a plain plane makes it seem; the
     largest tilt (deg) in the next ``seconds``."""
-    sim, ap = _setup(cfg)
-    _fly(cfg, 1.2, ap, sim)
-    sp = PositionSetpoint(np.array([0.0, 0.0, 0.6]))
-    ap.send_setpoint(sp, sim.time_s)
-    assert ap.set_offboard(sim.time_s) and ap.arm()
-    _fly(cfg, 4.0, ap, sim, sp)
+    sim, ap = _hover_at_0_6_m(cfg)
     vz = -touchdown_descent_mps(cfg)
     down = PositionSetpoint(np.array([0.0, 0.0, np.nan]), 0.0, np.array([0.0, 0.0, vz]))
     dt = 1.0 / cfg.autopilot.control_hz
