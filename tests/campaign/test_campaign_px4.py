@@ -20,13 +20,10 @@ from conftest import loopback_netns_prefix
 from qr01.campaign import CampaignError, CampaignParams, CampaignStore, run_campaign
 from qr01.campaign import px4 as cpx4
 from qr01.campaign.px4 import (
-    PX4_FIXED_PORTS,
-    PX4_OTHER_PORTS,
     InstancePool,
     Px4Setup,
     Px4TrialError,
     instance_numbers,
-    px4_ports,
     px4_row,
     schedule,
 )
@@ -53,22 +50,6 @@ def _params(cfg, **kw) -> CampaignParams:
 
 
 # ------------------------------------------------------------------ instances and ports
-
-
-def test_ports_follow_px4s_rule_and_no_two_instances_share_one():
-    every: dict[int, int] = {}
-    for n in range(10):
-        p = px4_ports(n)
-        # PX4's startup scripts: simulator tcp 4560 + N, onboard udp 14540 + N
-        assert (p.simulator_tcp, p.offboard_udp) == (4560 + n, 14540 + n)
-        mine = {p.simulator_tcp, p.offboard_udp, p.devices_udp}
-        mine |= {base + n for base in PX4_OTHER_PORTS}
-        assert len(mine) == 3 + len(PX4_OTHER_PORTS)
-        for port in mine:
-            assert every.setdefault(port, n) == n, f"port {port} of instance {n} and {every[port]}"
-    assert not set(PX4_FIXED_PORTS) & set(every)  # nor a port every PX4 uses
-    with pytest.raises(CampaignError, match=r"\[0, 9\]"):
-        px4_ports(10)
 
 
 def test_instances_from_a_base_must_all_be_free():

@@ -385,6 +385,24 @@ def test_a_signing_key_is_provisioned_where_px4_reads_it(cfg, build, tmp_path):
 # ------------------------------------------------------------------------------ instances
 
 
+def test_ports_follow_px4s_rule_and_no_two_instances_share_one():
+    from qr01.sim.px4_sitl import PX4_FIXED_PORTS, PX4_OTHER_PORTS, px4_ports
+
+    every: dict[int, int] = {}
+    for n in range(10):
+        p = px4_ports(n)
+        # PX4's startup scripts: simulator tcp 4560 + N, onboard udp 14540 + N
+        assert (p.simulator_tcp, p.offboard_udp) == (4560 + n, 14540 + n)
+        mine = {p.simulator_tcp, p.offboard_udp, p.devices_udp}
+        mine |= {base + n for base in PX4_OTHER_PORTS}
+        assert len(mine) == 3 + len(PX4_OTHER_PORTS)
+        for port in mine:
+            assert every.setdefault(port, n) == n, f"port {port} of instance {n} and {every[port]}"
+    assert not set(PX4_FIXED_PORTS) & set(every)  # nor a port every PX4 uses
+    with pytest.raises(Px4RunError, match=r"\[0, 9\]"):
+        px4_ports(10)
+
+
 def test_each_session_claims_its_own_px4_instance(tmp_path):
     from qr01.sim.px4_sitl import claim_instance
 

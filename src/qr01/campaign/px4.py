@@ -40,57 +40,12 @@ from typing import Any
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
 from qr01.config import VehicleConfig
-from qr01.sim.px4_sitl import DEVICES_PORT, MAX_INSTANCE
-from qr01.sim.px4_sitl import OFFBOARD_PORT as OFFBOARD_UDP_PORT
+from qr01.sim.px4_sitl import MAX_INSTANCE
 
 PX4_RUNS_DIR = "px4-runs"
-SIMULATOR_TCP_PORT = 4560  # PX4: 4560 + instance (px4-rc.mavlinksim), px4_bridge's constant
-#: PX4 SITL's other ports per instance (px4-rc.mavlink: GCS 18570 + N, 14580 + N; 14280 + N
-#: and 13030 + N for the other links; 14550 the GCS it sends to; 8888 uXRCE-DDS)
-PX4_OTHER_PORTS = (18570, 14580, 14280, 13030)
-PX4_FIXED_PORTS = (14550, 8888)
 #: ``--px4-keep``: which trials keep their folder.
 PX4_KEEP = ("failed", "all")
 STOP_WAIT_S = 30.0  # wall time the workers get to stop their PX4 after SIGTERM
-
-
-@dataclass(frozen=True)
-class Px4Ports:
-    """The ports of one PX4 instance's trial (all on 127.0.0.1 of the namespace).
-
-    Attributes
-    ----------
-    instance : int
-    simulator_tcp : int
-        The bridge listens; PX4's ``simulator_mavlink`` connects (4560 + N).
-    offboard_udp : int
-        PX4's onboard MAVLink link, where the mission listens (14540 + N).
-    devices_udp : int
-        The ToF sensor and servo channel of the bridge (14600 + N).
-    """
-
-    instance: int
-    simulator_tcp: int
-    offboard_udp: int
-    devices_udp: int
-
-
-def px4_ports(instance: int) -> Px4Ports:
-    """The ports of instance ``instance`` (0 .. 9).
-
-    Raises
-    ------
-    CampaignError
-        For an instance outside [0, 9].
-    """
-    if not 0 <= instance <= MAX_INSTANCE:
-        raise CampaignError(f"PX4 instance must be in [0, {MAX_INSTANCE}], got {instance}")
-    return Px4Ports(
-        instance,
-        SIMULATOR_TCP_PORT + instance,
-        OFFBOARD_UDP_PORT + instance,
-        DEVICES_PORT + instance,
-    )
 
 
 def instance_numbers(count: int, base: int | None, free: Callable[[int], bool]) -> list[int]:
@@ -628,11 +583,9 @@ __all__ = [
     "PX4_KEEP",
     "PX4_RAY_RESOURCE",
     "InstancePool",
-    "Px4Ports",
     "Px4Setup",
     "instance_free",
     "instance_numbers",
-    "px4_ports",
     "px4_ray_rows",
     "px4_row",
     "px4_rows",

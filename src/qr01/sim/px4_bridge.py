@@ -60,6 +60,7 @@ from qr01.log.summary import build_summary
 from qr01.sim.device_server import DeviceServer
 from qr01.sim.model import RAY_GEOMGROUP
 from qr01.sim.px4_airframe import command_to_thrust_n
+from qr01.sim.px4_sitl import SIMULATOR_TCP_PORT
 from qr01.sim.rates import Every
 from qr01.sim.sensor_suite import SENSORS, SensorSample
 from qr01.sim.sensors import GpsFix, geodetic_wire
@@ -78,7 +79,6 @@ BRIDGE_SENSORS: dict[str, frozenset[str]] = {
     "vision-model": SENSORS - {"gps"},
 }
 VISION_SEED_TAG = 1  # the camera's noise stream, apart from the four sensors'
-SIMULATOR_TCP_PORT = 4560  # PX4: simulator_tcp_port = 4560 + px4_instance (px4-rc.mavlinksim)
 # HIL_SENSOR.fields_updated bits, as PX4's SimulatorMavlink.hpp SensorSource reads them
 FIELDS_ACCEL = 0b111
 FIELDS_GYRO = 0b111000

@@ -53,9 +53,7 @@ from qr01.config import VehicleConfig
 from qr01.ports import MissionRecord, RunObserver
 from qr01.sim.px4_estimate import estimate_report
 from qr01.sim.px4_sitl import (
-    DEVICES_PORT,
     LOCKSTEP_HEARTBEAT_TIMEOUT_S,
-    OFFBOARD_PORT,
     PX4_CLOSED,
     READY_TEXT,
     TRUTH_HZ,
@@ -67,6 +65,7 @@ from qr01.sim.px4_sitl import (
     console_has,
     copy_ulogs,
     prepare_px4,
+    px4_ports,
     start_px4,
     stop_process,
 )
@@ -436,7 +435,7 @@ def run_px4(
             gear=gear, airframe=airframe, speed=speed, max_time_s=max_time_s,
             boot_timeout_s=boot_timeout_s, stop_timeout_s=stop_timeout_s, plots=plots, log=log,
             sim_port=sim_port, localization=localization, signing_key=signing_key, dds=dds,
-            devices_port=DEVICES_PORT + claim.instance if devices_port is None else devices_port,
+            devices_port=devices_port,
         )  # fmt: skip
     finally:
         claim.release()
@@ -497,14 +496,15 @@ def _run_claimed(
     plots: bool,
     log: Log,
     sim_port: int | None,
-    devices_port: int,
+    devices_port: int | None,
     localization: str,
     signing_key: bytes | None,
     dds: DdsSetup | None,
 ) -> Px4RunResult:
     """:func:`run_px4` once the instance is this process's."""
-    from qr01.sim.px4_bridge import SIMULATOR_TCP_PORT, Px4Bridge
+    from qr01.sim.px4_bridge import Px4Bridge
 
+    ports = px4_ports(instance)
     out.mkdir(parents=True, exist_ok=True)
     budget = max_time_s or 90.0 + 120.0 * len(scenario.planes)
     launch = (
@@ -524,8 +524,8 @@ def _run_claimed(
     bridge = Px4Bridge(
         cfg,
         scenario,
-        port=SIMULATOR_TCP_PORT + instance if sim_port is None else sim_port,
-        devices_port=devices_port,
+        port=ports.simulator_tcp if sim_port is None else sim_port,
+        devices_port=ports.devices_udp if devices_port is None else devices_port,
         speed=speed,
         gear=gear,
         truth_hz=TRUTH_HZ,
@@ -585,7 +585,7 @@ def _start_mission(
         cfg,
         scenario.planes,
         scenario.seed,
-        f"udpin:127.0.0.1:{OFFBOARD_PORT + s.instance}",
+        f"udpin:127.0.0.1:{px4_ports(s.instance).offboard_udp}",
         devices.port,
         s.out / "fly",
         lambda: console_has(launch.console_log, READY_TEXT),
@@ -660,7 +660,7 @@ def _px4_summary(s: _Session, px4_bin: Path | None, airframe: str) -> dict[str, 
         "airframe": airframe if started else None,
         "instance": instance if started else None,
         "sim_port": s.bridge.port,
-        "offboard_port": OFFBOARD_PORT + instance if started else None,
+        "offboard_port": px4_ports(instance).offboard_udp if started else None,
         "exit": s.px4_exit,
         "exited_by_itself": s.px4_gone is not None,
         "ended": s.ended,

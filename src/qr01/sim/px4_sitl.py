@@ -20,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from qr01.config import VehicleConfig
+from qr01.hw.devices import DEVICES_PORT
+from qr01.hw.mavlink_link import SITL_OFFBOARD_PORT
 from qr01.sim.px4_airframe import (
     DEFAULT_AUTOSTART_ID,
     DEFAULT_MODEL_NAME,
@@ -35,8 +37,16 @@ READY_TEXT = "Ready for takeoff"
 PX4_CLOSED = "PX4 closed the simulator connection"
 #: wall time without a PX4 heartbeat before the mission calls the link lost (s)
 LOCKSTEP_HEARTBEAT_TIMEOUT_S = 30.0
-OFFBOARD_PORT = 14540  # + instance: PX4's onboard MAVLink link sends there
-DEVICES_PORT = 14600
+#: PX4 instance N's simulator link is TCP 4560 + N (px4-rc.mavlinksim): the bridge listens
+SIMULATOR_TCP_PORT = 4560
+#: + instance: PX4's onboard MAVLink link sends there (px4-rc.mavlink)
+OFFBOARD_PORT = SITL_OFFBOARD_PORT
+#: PX4 SITL's other ports per instance (px4-rc.mavlink: GCS 18570 + N, 14580 + N; 14280 + N
+#: and 13030 + N for the other links), and the ones every instance shares (14550 the GCS it
+#: sends to, 8888 uXRCE-DDS)
+PX4_OTHER_PORTS = (18570, 14580, 14280, 13030)
+PX4_FIXED_PORTS = (14550, 8888)
+MAX_INSTANCE = 9  # PX4's offboard port 14540 + N is shared from instance 10 on
 TRUTH_HZ = 50.0
 #: PX4 settings of the run, not of the vehicle: one log from boot to shutdown
 RUN_PARAMS: dict[str, str] = {"SDLOG_MODE": "2"}
@@ -51,6 +61,46 @@ Log = Callable[[str], None]
 class Px4RunError(ValueError):
     """Bad input for ``qr01 sim px4`` (a missing binary, a network that is not loopback
     only); the message is one line and says what to do."""
+
+
+@dataclass(frozen=True)
+class Px4Ports:
+    """The loopback ports of one PX4 instance's session: PX4's rule, and QR01's device channel.
+
+    Attributes
+    ----------
+    instance : int
+    simulator_tcp : int
+        The bridge listens; PX4's ``simulator_mavlink`` connects (4560 + N).
+    offboard_udp : int
+        PX4's onboard MAVLink link, where the mission listens (14540 + N).
+    devices_udp : int
+        The ToF sensor and servo channel of the bridge (14600 + N), so that sessions on two
+        instances never share it.
+    """
+
+    instance: int
+    simulator_tcp: int
+    offboard_udp: int
+    devices_udp: int
+
+
+def px4_ports(instance: int) -> Px4Ports:
+    """The ports of instance ``instance`` (0 .. ``MAX_INSTANCE``).
+
+    Raises
+    ------
+    Px4RunError
+        For an instance outside [0, 9].
+    """
+    if not 0 <= instance <= MAX_INSTANCE:
+        raise Px4RunError(f"PX4 instance must be in [0, {MAX_INSTANCE}], got {instance}")
+    return Px4Ports(
+        instance,
+        SIMULATOR_TCP_PORT + instance,
+        OFFBOARD_PORT + instance,
+        DEVICES_PORT + instance,
+    )
 
 
 # ------------------------------------------------------------------------------ inputs
@@ -158,7 +208,6 @@ def check_loopback_only(allow_network: bool, up: Sequence[tuple[str, bool]] | No
 
 #: where PX4 SITL keeps its instance locks (hard-coded in platforms/posix main.cpp)
 PX4_LOCK_DIR = Path("/tmp")
-MAX_INSTANCE = 9  # PX4's offboard port 14540 + N is shared from instance 10 on
 
 
 def px4_instance_busy(instance: int, lock_dir: Path = PX4_LOCK_DIR) -> bool:
