@@ -142,7 +142,7 @@ def test_simulate_on_sigterm_writes_its_summary_and_mcap(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["interrupted"] is True
+    assert summary["interrupted"] is True and summary["success"] is False
     with (out / "run.mcap").open("rb") as f:
         assert make_reader(f).get_summary() is not None  # finished file with its index
 
@@ -151,20 +151,24 @@ def test_simulate_on_sigterm_writes_its_summary_and_mcap(tmp_path):
 
 
 def test_unfinished_planes_are_interrupted_not_failed(cfg):
-    from qr01.log.summary import Verdict, landing_outcome
+    from qr01.log.summary import Verdict, landing_outcome, run_success
     from qr01.ports import Attempt, AttemptOutcome
-    from qr01.world import thesis_world
+    from qr01.world import Plane, thesis_world
 
     plane = thesis_world(0).planes[1]
+    done = Attempt(0, AttemptOutcome.REFUSED)
     none = Verdict(
         False, False, "never came to rest on the plane", (False, False), None, None, None, None
     )
     o = landing_outcome(cfg, plane, none, Attempt(1), interrupted=True)
     assert (o.attempted, o.interrupted, o.landed, o.correctly_refused) == (False, True, False, None)
     assert "never came to rest" not in (o.failure or "")
+    # a run stopped before its planes were flown is not a successful one (it read as one)
+    steep = Plane(35.0, 0.0, (3.0, 0.0, 0.4))  # beyond the gear's 28.45 deg: refusing is right
+    assert not run_success([o])
+    assert run_success([landing_outcome(cfg, steep, none, done, interrupted=True)])
     failed = landing_outcome(cfg, plane, none, Attempt(1))  # a run that ended on its own
     assert failed.attempted and not failed.interrupted
-    done = Attempt(0, AttemptOutcome.REFUSED)
     assert not landing_outcome(cfg, plane, none, done, interrupted=True).interrupted
 
 

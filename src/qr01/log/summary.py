@@ -597,9 +597,13 @@ def _onboard_view(landings: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def run_success(landings: Sequence[LandingOutcome]) -> bool:
-    """Every attempted landing landed and every refusal was correct (a plane not flown at
-    all, ``correctly_refused`` None, is not judged)."""
-    return all((o.landed if o.attempted else o.correctly_refused is not False) for o in landings)
+    """Every attempted landing landed, every refusal was correct, and no plane was left
+    unfinished by an interrupt (a plane ``qr01 sim serve``'s client never flew,
+    ``correctly_refused`` None and not interrupted, is not judged)."""
+    return all(
+        (o.landed if o.attempted else o.correctly_refused is not False) and not o.interrupted
+        for o in landings
+    )
 
 
 def build_summary(
