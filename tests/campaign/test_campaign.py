@@ -214,6 +214,26 @@ def test_same_table_on_a_ray_local_cluster(cfg, baseline, tmp_path):
     assert deterministic(table).equals(deterministic(baseline))
 
 
+def test_a_ray_task_whose_worker_dies_is_an_errored_trial_not_a_crash():
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'qr01[ray]')")
+    from qr01.campaign.runner import TrialError, _cancel_at_once, ray_completed, ray_connect
+
+    def trial_or_die(i: int) -> dict[str, int]:  # local: Ray sends it by value to the worker
+        if i == 1:
+            os._exit(1)  # the worker dies as an out-of-memory kill would end it
+        return {"trial": i}
+
+    assert ray_connect("local", num_cpus=1)
+    try:
+        task = ray.remote(max_retries=0)(trial_or_die)
+        got = list(ray_completed(range(3), 2, task.remote, _cancel_at_once))
+    finally:
+        ray.shutdown()
+    assert sorted(r["trial"] for r in got if isinstance(r, dict)) == [0, 2]
+    (err,) = [r for r in got if isinstance(r, TrialError)]
+    assert err.trial == 1 and err.reason == "exception" and "died" in err.error.lower(), err
+
+
 # --------------------------------------------------------------------------- resume
 
 

@@ -496,44 +496,26 @@ def px4_ray_rows(
     """
     import ray
 
-    from qr01.campaign.runner import EXCEPTION, _trial_error
+    from qr01.campaign.runner import ray_completed
 
-    slots = ray_px4_slots()
     # the node's PX4 slots alone say how many run at once, as --px4-instances does locally
     task = ray.remote(num_cpus=0, resources={PX4_RAY_RESOURCE: 1}, max_retries=0)(
         run_px4_trial_on_node
     )
     cfg_ref, params_ref = ray.put(cfg), ray.put(params)
     where = Path(out).resolve()
-    todo = iter(indices)
-    pending: dict[Any, tuple[int, float]] = {}  # ObjectRef -> (trial, submitted at)
-    try:
-        while True:
-            while len(pending) < slots:
-                i = next(todo, None)
-                if i is None:
-                    break
-                ref = task.remote(cfg_ref, params_ref, i, setup.px4_bin, where, setup.keep)
-                pending[ref] = (i, time.perf_counter())
-            if not pending:
-                return
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                i, t0 = pending.pop(ref)
-                try:
-                    yield ray.get(ref)
-                except ray.exceptions.RayError as err:  # the task's worker or node died
-                    yield _trial_error(i, EXCEPTION, err, t0)
-    finally:
-        _cancel_gently(list(pending))
+    yield from ray_completed(
+        indices,
+        ray_px4_slots(),
+        lambda i: task.remote(cfg_ref, params_ref, i, setup.px4_bin, where, setup.keep),
+        _cancel_gently,
+    )
 
 
 def _cancel_gently(refs: list[Any]) -> None:
     """Cancel running PX4 tasks: the interrupt first, a kill after :data:`STOP_WAIT_S`."""
     import ray
 
-    if not refs:
-        return
     for ref in refs:
         ray.cancel(ref, force=False)
     _, left = ray.wait(refs, num_returns=len(refs), timeout=STOP_WAIT_S)

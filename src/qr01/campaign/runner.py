@@ -524,23 +524,62 @@ def ray_rows(
     task = ray.remote(num_cpus=1)(run_trial)
     cfg_ref, params_ref = ray.put(cfg), ray.put(params)
     width = IN_FLIGHT_PER_WORKER * max(1, int(ray.cluster_resources().get("CPU", 1)))
+    yield from ray_completed(
+        indices, width, lambda i: task.remote(cfg_ref, params_ref, i), _cancel_at_once
+    )
+
+
+def ray_completed(
+    indices: Iterable[int],
+    width: int,
+    submit: Callable[[int], Any],
+    stop: Callable[[list[Any]], None],
+) -> Generator[dict[str, Any] | TrialError, None, None]:
+    """What the Ray tasks of ``indices`` return, in completion order, ``width`` at a time.
+
+    Parameters
+    ----------
+    indices : iterable of int
+        The trials, submitted in this order.
+    width : int
+        Tasks in flight at most.
+    submit : callable
+        ``submit(i)`` starts trial ``i``'s task and returns its ObjectRef.
+    stop : callable
+        Gets the refs still running when the caller stops early (an interrupt).
+
+    A task whose worker or node died (killed, out of memory) yields an errored trial, run
+    again on resume: before, Ray's exception ended the whole campaign with a traceback.
+    """
+    import ray
+
     todo = iter(indices)
-    pending: list[Any] = []  # Ray ObjectRefs
+    pending: dict[Any, tuple[int, float]] = {}  # ObjectRef -> (trial, submitted at)
     try:
         while True:
-            while len(pending) < width:
-                i = next(todo, None)
-                if i is None:
-                    break
-                pending.append(task.remote(cfg_ref, params_ref, i))
+            while len(pending) < width and (i := next(todo, None)) is not None:
+                pending[submit(i)] = (i, time.perf_counter())
             if not pending:
-                break
-            done, pending = ray.wait(pending, num_returns=1)
+                return
+            done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
-                yield ray.get(ref)
+                i, t0 = pending.pop(ref)
+                try:
+                    row = ray.get(ref)
+                except ray.exceptions.RayError as err:
+                    row = _trial_error(i, EXCEPTION, err, t0)
+                yield row
     finally:
-        for ref in pending:  # empty unless interrupted
-            ray.cancel(ref, force=True)
+        if pending:
+            stop(list(pending))
+
+
+def _cancel_at_once(refs: list[Any]) -> None:
+    """Kill the running tasks: an in-process trial holds nothing outside its worker."""
+    import ray
+
+    for ref in refs:
+        ray.cancel(ref, force=True)
 
 
 # ------------------------------------------------------------------------------ campaign
