@@ -159,32 +159,50 @@ def plot_slope_maps(cfg: VehicleConfig, out_dir: Path) -> list[Path]:
         The two files written.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    leg, b, d = cfg.gear.leg_m, cfg.gear.pivot_spacing_m, cfg.body.footprint_m
-    target_deg = cfg.design.target_slope_deg
-    slope_deg = case2_max_slope(leg, b, d).max_slope_deg
-    levels = np.arange(0.0, 47.5, 2.5)
-    l_ax = np.linspace(0.01, 0.20, 191)
+    return [
+        _plot_envelope_l_b(cfg, out_dir / "envelope_l_b.png"),
+        _plot_envelope_l_d(cfg, out_dir / "envelope_l_d.png"),
+    ]
 
-    # Fig 22: case 2 over (l, b)
-    b_ax = np.linspace(0.0, 0.15, 151)
-    L, B = np.meshgrid(l_ax, b_ax)
-    fig, ax = plt.subplots(figsize=(7.0, 5.2), constrained_layout=True)
-    cs = ax.contourf(L * 1e3, B * 1e3, np.degrees(case2_slope_map(L, B, d)), levels=levels)
-    fig.colorbar(cs, ax=ax, label="max slope (deg)")
-    _target_contour(ax, L, B, case2_slope_map(L, B, d), target_deg, "k", "-")
-    _target_contour(ax, L, B, case2_eq9_slope_map(L, B), target_deg, "w", "--")
-    ax.plot(0.5 * (d - b_ax) * 1e3, b_ax * 1e3, "r:", lw=1.5)
-    sel = select_shortest_legs(math.radians(target_deg), d, [b])
-    ax.plot(sel.leg_m * 1e3, b * 1e3, "o", mfc="none", mec="k", ms=8)
-    ax.plot(leg * 1e3, b * 1e3, "r*", ms=14)
+
+_SLOPE_LEVELS_DEG = np.arange(0.0, 47.5, 2.5)
+
+
+def _leg_axis_m() -> NDArray[np.float64]:
+    """The leg lengths l both maps span (m)."""
+    return np.linspace(0.01, 0.20, 191)
+
+
+def _mark_design(ax: Any, x_m: float, y_m: float, text: str) -> None:
+    """The design point as a red star with its label (axes in mm)."""
+    ax.plot(x_m * 1e3, y_m * 1e3, "r*", ms=14)
     ax.annotate(
-        f"design l={leg * 1e3:.0f}, b={b * 1e3:.0f} mm: {slope_deg:.1f} deg",
-        (leg * 1e3, b * 1e3),
+        text,
+        (x_m * 1e3, y_m * 1e3),
         (8, 8),
         textcoords="offset points",
         color="r",
         bbox={"fc": "w", "ec": "none", "alpha": 0.7},
     )
+
+
+def _plot_envelope_l_b(cfg: VehicleConfig, path: Path) -> Path:
+    """Fig 22: case 2's maximum slope over (l, b) at the configured footprint d."""
+    leg, b, d = cfg.gear.leg_m, cfg.gear.pivot_spacing_m, cfg.body.footprint_m
+    target_deg = cfg.design.target_slope_deg
+    slope_deg = case2_max_slope(leg, b, d).max_slope_deg
+    l_ax, b_ax = _leg_axis_m(), np.linspace(0.0, 0.15, 151)
+    L, B = np.meshgrid(l_ax, b_ax)
+    fig, ax = plt.subplots(figsize=(7.0, 5.2), constrained_layout=True)
+    m = case2_slope_map(L, B, d)
+    cs = ax.contourf(L * 1e3, B * 1e3, np.degrees(m), levels=_SLOPE_LEVELS_DEG)
+    fig.colorbar(cs, ax=ax, label="max slope (deg)")
+    _target_contour(ax, L, B, m, target_deg, "k", "-")
+    _target_contour(ax, L, B, case2_eq9_slope_map(L, B), target_deg, "w", "--")
+    ax.plot(0.5 * (d - b_ax) * 1e3, b_ax * 1e3, "r:", lw=1.5)
+    sel = select_shortest_legs(math.radians(target_deg), d, [b])
+    ax.plot(sel.leg_m * 1e3, b * 1e3, "o", mfc="none", mec="k", ms=8)
+    _mark_design(ax, leg, b, f"design l={leg * 1e3:.0f}, b={b * 1e3:.0f} mm: {slope_deg:.1f} deg")
     ax.set(
         xlim=(l_ax[0] * 1e3, l_ax[-1] * 1e3),
         ylim=(0.0, b_ax[-1] * 1e3),
@@ -196,40 +214,37 @@ def plot_slope_maps(cfg: VehicleConfig, out_dir: Path) -> list[Path]:
         f"circle: shortest l for {target_deg:.0f} deg at b = {b * 1e3:.0f} mm",
     )
     ax.title.set_fontsize(9)
-    p1 = out_dir / "envelope_l_b.png"
-    fig.savefig(p1, dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
+    return path
 
-    # Fig 21 as (l, d): case 1 at its best gamma beside case 2 at the configured b
-    d_ax = np.linspace(0.10, 0.50, 161)
+
+def _plot_envelope_l_d(cfg: VehicleConfig, path: Path) -> Path:
+    """Fig 21 as (l, d): case 1 at its best gamma beside case 2 at the configured b."""
+    leg, b, d = cfg.gear.leg_m, cfg.gear.pivot_spacing_m, cfg.body.footprint_m
+    target_deg = cfg.design.target_slope_deg
+    l_ax, d_ax = _leg_axis_m(), np.linspace(0.10, 0.50, 161)
     L, D = np.meshgrid(l_ax, d_ax)
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.8), sharey=True, constrained_layout=True)
-    maps = (case1_slope_map(L, D), case2_slope_map(L, b, D))
-    titles = (
-        "Case 1 at the best leg angle\ndotted: l = d/2 (no collision above)",
-        f"Case 2, b = {b * 1e3:.0f} mm\ndotted: d = b + 2l (collision binds above)",
+    panels = (
+        (
+            case1_slope_map(L, D),
+            "Case 1 at the best leg angle\ndotted: l = d/2 (no collision above)",
+            2.0 * l_ax,
+            case1_best_gamma(leg, d)[1].max_slope_deg,
+        ),
+        (
+            case2_slope_map(L, b, D),
+            f"Case 2, b = {b * 1e3:.0f} mm\ndotted: d = b + 2l (collision binds above)",
+            b + 2.0 * l_ax,
+            case2_max_slope(leg, b, d).max_slope_deg,
+        ),
     )
-    lines = (2.0 * l_ax, b + 2.0 * l_ax)
-    for ax, m, title, line, slope in zip(
-        axes,
-        maps,
-        titles,
-        lines,
-        (case1_best_gamma(leg, d)[1].max_slope_deg, slope_deg),
-        strict=True,
-    ):
-        cs = ax.contourf(L * 1e3, D * 1e3, np.degrees(m), levels=levels)
+    for ax, (m, title, line, slope) in zip(axes, panels, strict=True):
+        cs = ax.contourf(L * 1e3, D * 1e3, np.degrees(m), levels=_SLOPE_LEVELS_DEG)
         _target_contour(ax, L, D, m, target_deg, "k", "-")
         ax.plot(l_ax * 1e3, line * 1e3, "r:", lw=1.5)
-        ax.plot(leg * 1e3, d * 1e3, "r*", ms=14)
-        ax.annotate(
-            f"l={leg * 1e3:.0f}, d={d * 1e3:.0f} mm: {slope:.1f} deg",
-            (leg * 1e3, d * 1e3),
-            (8, 8),
-            textcoords="offset points",
-            color="r",
-            bbox={"fc": "w", "ec": "none", "alpha": 0.7},
-        )
+        _mark_design(ax, leg, d, f"l={leg * 1e3:.0f}, d={d * 1e3:.0f} mm: {slope:.1f} deg")
         ax.set(
             xlim=(l_ax[0] * 1e3, l_ax[-1] * 1e3),
             ylim=(d_ax[0] * 1e3, d_ax[-1] * 1e3),
@@ -239,10 +254,9 @@ def plot_slope_maps(cfg: VehicleConfig, out_dir: Path) -> list[Path]:
         ax.title.set_fontsize(9)
     axes[0].set_ylabel("footprint d (mm)")
     fig.colorbar(cs, ax=axes, label="max slope (deg)")
-    p2 = out_dir / "envelope_l_d.png"
-    fig.savefig(p2, dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
-    return [p1, p2]
+    return path
 
 
 def _target_contour(
