@@ -363,7 +363,43 @@ def _run(
     from rich.console import Console
 
     from qr01.campaign.plots import plot_campaign
-    from qr01.campaign.report import summarize, throughput
+
+    info = _fly_trials(args, cfg, store, px4)
+    table = store.table()
+    summary, limit = _summary(args, cfg, store, info, px4, table)
+    files = [store.write_results(), store.write_summary(summary)]
+    if not args.no_plots:
+        try:
+            files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
+        except OSError as err:  # the rows and the summary are written: only figures lack
+            return error(f"cannot write the figures in {args.out}: {err}")
+    if args.json:
+        dump_json(summary)
+    else:
+        _print_report(Console(), summary, info.executor)
+        if limit is not None:
+            console.print(f"this run: {limit.line()}", highlight=False, soft_wrap=True)
+        if "px4" in summary:
+            _print_rtf(summary["px4"], args.out)
+        console.print(f"campaign folder: {args.out}/ ({len(files)} files + trials/)")
+    if summary["errored"]:
+        _print_errored(summary, args.out)
+    if info.interrupted:
+        console.print(
+            f"[yellow]interrupted[/yellow] after {summary['trials']}/{store.params.trials} "
+            "trials: run the same command to resume"
+        )
+        return EXIT_INTERRUPTED
+    if summary["errored"]:
+        return EXIT_ERRORED
+    return EXIT_OK if summary["succeeded"] == summary["trials"] else EXIT_FAILED
+
+
+def _fly_trials(
+    args: argparse.Namespace, cfg: VehicleConfig, store: CampaignStore, px4: Px4Setup | None
+) -> SessionInfo:
+    """The trials not done yet, with a progress bar that counts landed, failed and errored
+    ones (a resume starts from the rows on disk)."""
     from qr01.campaign.runner import default_workers, run_campaign
 
     before = store.table().column("success").to_pylist()
@@ -387,7 +423,7 @@ def _run(
             key = "errored" if not isinstance(row, dict) else "ok" if row["success"] else "failed"
             bar.update(task, advance=1, **{key: bar.tasks[task].fields[key] + 1})
 
-        info = run_campaign(
+        return run_campaign(
             cfg,
             store,
             workers=args.workers or default_workers(),
@@ -395,7 +431,20 @@ def _run(
             px4=px4,
             on_row=on_row,
         )
-    table = store.table()
+
+
+def _summary(
+    args: argparse.Namespace,
+    cfg: VehicleConfig,
+    store: CampaignStore,
+    info: SessionInfo,
+    px4: Px4Setup | None,
+    table: Any,
+) -> tuple[dict[str, Any], PhysicsLimit | None]:
+    """``summary.json``: the statistics with this run's code, throughput, PX4 and loads
+    sections; and the physics limit it was measured against (None: no trial ran)."""
+    from qr01.campaign.report import summarize, throughput
+
     summary = summarize(table, store.params, args.config, store.errors()) | {
         "code_versions": [c.to_json() for c in store.code_versions],
         "interrupted": info.interrupted,
@@ -404,11 +453,10 @@ def _run(
     limit = _physics_limit(cfg, store, info, throughput(table)["sessions"])
     if limit is not None:
         summary["physics_limit"] = limit.to_json()
-    px4_part: dict[str, Any] | None = None
     if px4 is not None:
         from qr01.campaign.px4 import PX4_RUNS_DIR, rtf_summary
 
-        summary["px4"] = px4_part = {
+        summary["px4"] = {
             "bin": str(px4.px4_bin),
             "instances": list(px4.instances) if not px4.ray else f"ray:{args.ray}",
             "real_time_factor": rtf_summary(table),
@@ -417,32 +465,7 @@ def _run(
     loads = _loads_section(args.out)
     if loads is not None:
         summary["loads"] = loads
-    files = [store.write_results(), store.write_summary(summary)]
-    if not args.no_plots:
-        try:
-            files += plot_campaign(summary, table, args.out, cfg.judge.max_tilt_at_rest_deg)
-        except OSError as err:  # the rows and the summary are written: only figures lack
-            return error(f"cannot write the figures in {args.out}: {err}")
-    if args.json:
-        dump_json(summary)
-    else:
-        _print_report(Console(), summary, info.executor)
-        if limit is not None:
-            console.print(f"this run: {limit.line()}", highlight=False, soft_wrap=True)
-        if px4_part is not None:
-            _print_rtf(px4_part, args.out)
-        console.print(f"campaign folder: {args.out}/ ({len(files)} files + trials/)")
-    if summary["errored"]:
-        _print_errored(summary, args.out)
-    if info.interrupted:
-        console.print(
-            f"[yellow]interrupted[/yellow] after {summary['trials']}/{store.params.trials} "
-            "trials: run the same command to resume"
-        )
-        return EXIT_INTERRUPTED
-    if summary["errored"]:
-        return EXIT_ERRORED
-    return EXIT_OK if summary["succeeded"] == summary["trials"] else EXIT_FAILED
+    return summary, limit
 
 
 def _physics_limit(
