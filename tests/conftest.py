@@ -125,10 +125,12 @@ def udp_ports_of(pid: int) -> set[int]:
     return ports
 
 
-def loopback_netns_prefix(request: pytest.FixtureRequest) -> list[str]:
+def loopback_netns_prefix(request: pytest.FixtureRequest, required: bool = True) -> list[str]:
     """[] inside a loopback-only namespace, else ``ip netns exec NAME`` of a fresh one (made
     with ``ip netns add``, deleted at the end of the test), else skip: PX4 binds every
-    interface."""
+    interface. ``required`` False: where no namespace can be made (not root), [] instead of
+    the skip (Ray's local cluster, which also listens on every interface, but is fine on a
+    user's machine)."""
     import shutil
 
     from qr01.sim.px4_sitl import interfaces_up
@@ -137,13 +139,17 @@ def loopback_netns_prefix(request: pytest.FixtureRequest) -> list[str]:
         return []
     ip = shutil.which("ip")
     if ip is None or os.geteuid() != 0:
+        if not required:
+            return []
         pytest.skip(
             "not in a loopback-only network namespace and cannot make one (needs root and "
             "iproute2): run `ip netns exec px4ns pytest -m px4`"
         )
-    name = f"qr01test{os.getpid()}"
+    name = f"qr01test{os.getpid()}_{abs(hash(request.node.nodeid)) % 10**6}"
     made = subprocess.run([ip, "netns", "add", name], capture_output=True, text=True)
     if made.returncode != 0:
+        if not required:
+            return []
         pytest.skip(f"cannot make a network namespace: {made.stderr.strip()}")
     request.addfinalizer(lambda: subprocess.run([ip, "netns", "delete", name], check=False))
     subprocess.run([ip, "-n", name, "link", "set", "lo", "up"], check=True)

@@ -18,6 +18,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from conftest import loopback_netns_prefix
 from scipy.stats import binomtest
 
 from qr01.campaign import (
@@ -204,34 +205,49 @@ def test_same_seed_same_table_with_one_or_two_workers(cfg, baseline, tmp_path):
     assert len(set(table.column("worker").to_pylist())) == 2
 
 
-def test_same_table_on_a_ray_local_cluster(cfg, baseline, tmp_path):
+def test_same_table_on_a_ray_local_cluster(baseline, tmp_path, request):
     pytest.importorskip("ray", reason="ray is not installed (pip install 'qr01[ray]')")
-    with CampaignStore(tmp_path, _params(cfg)) as store:
-        info = run_campaign(cfg, store, ray_address="local", ray_num_cpus=2)
-        table = store.table()
-    assert info.executor == "ray:local" and info.trials_run == N_TRIALS
+    out = tmp_path / "ray"
+    # Ray's processes listen on every interface: here, inside a loopback-only namespace
+    cmd = [*loopback_netns_prefix(request, required=False), sys.executable, "-m", "qr01.cli"]
+    cmd += _cli_args(out, N_TRIALS, "--ray", "local", "--no-plots", "--json")
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads(r.stdout)["trials"] == N_TRIALS
+    table = pq.read_table(out / "results.parquet")
+    assert set(table.column("executor").to_pylist()) == {"ray:local"}
     _check_table(table)
     assert deterministic(table).equals(deterministic(baseline))
 
 
-def test_a_ray_task_whose_worker_dies_is_an_errored_trial_not_a_crash():
-    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'qr01[ray]')")
-    from qr01.campaign.runner import TrialError, _cancel_at_once, ray_completed, ray_connect
+_WORKER_DIES = """
+import json, os, sys
+import ray
+from qr01.campaign.runner import TrialError, _cancel_at_once, ray_completed, ray_connect
 
-    def trial_or_die(i: int) -> dict[str, int]:  # local: Ray sends it by value to the worker
-        if i == 1:
-            os._exit(1)  # the worker dies as an out-of-memory kill would end it
-        return {"trial": i}
+def trial_or_die(i):
+    if i == 1:
+        os._exit(1)  # the worker dies as an out-of-memory kill would end it
+    return {"trial": i}
 
-    assert ray_connect("local", num_cpus=1)
-    try:
-        task = ray.remote(max_retries=0)(trial_or_die)
-        got = list(ray_completed(range(3), 2, task.remote, _cancel_at_once))
-    finally:
-        ray.shutdown()
-    assert sorted(r["trial"] for r in got if isinstance(r, dict)) == [0, 2]
-    (err,) = [r for r in got if isinstance(r, TrialError)]
-    assert err.trial == 1 and err.reason == "exception" and "died" in err.error.lower(), err
+ray_connect("local", num_cpus=1)
+task = ray.remote(max_retries=0)(trial_or_die)
+got = list(ray_completed(range(3), 2, task.remote, _cancel_at_once))
+ray.shutdown()
+print(json.dumps([r if isinstance(r, dict) else r.__dict__ for r in got]))
+"""
+
+
+def test_a_ray_task_whose_worker_dies_is_an_errored_trial_not_a_crash(request):
+    pytest.importorskip("ray", reason="ray is not installed (pip install 'qr01[ray]')")
+    cmd = [*loopback_netns_prefix(request, required=False), sys.executable, "-c", _WORKER_DIES]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    got = json.loads(r.stdout.splitlines()[-1])
+    assert sorted(g["trial"] for g in got if "reason" not in g) == [0, 2]
+    (err,) = [g for g in got if "reason" in g]
+    assert err["trial"] == 1 and err["reason"] == "exception", err
+    assert "died" in err["error"].lower(), err
 
 
 # --------------------------------------------------------------------------- resume
