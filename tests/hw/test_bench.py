@@ -74,6 +74,50 @@ def test_a_simulated_shaft_angle_is_stamped_when_sampled_not_when_it_arrived(tmp
     assert np.allclose(t - (100.0 + k * period), delay, atol=0.003), t - (100.0 + k * period)
 
 
+def test_step_log_times_never_decrease_when_deliveries_get_slower(tmp_path):
+    """A sample is stamped with its frame's time plus the shortest delivery delay seen. When
+    the machine gets busy, frames arrive later than that: a frame sampled just before a step's
+    command but read just after it got a stamp before the command's row (stamped when it was
+    sent), and servo-identify refused the whole log ("t_s must not decrease": the sim serve
+    test under load). Rows stay in time order."""
+    from qr01.calibration.servo import load_step_log
+    from qr01.hw.bench import _servo_steps
+    from qr01.ports import ToFFrame
+
+    clock = FakeClock()
+    period = 1.0 / 15.0
+
+    def delay(k: int) -> float:  # a quiet machine first, then a busy one
+        return 0.004 if k < 12 else 0.05
+
+    class _Sim:
+        measured_servo_rad = None
+
+        def __init__(self):
+            self.k = 0
+
+        def command(self, rad):
+            pass
+
+        def poll(self):
+            newest = None
+            while clock.t - 100.0 >= self.k * period + delay(self.k):
+                newest, self.k = self.k, self.k + 1
+            if newest is None:
+                return None
+            self.measured_servo_rad = 0.01 * newest
+            return ToFFrame.from_arrays(np.full(64, 500.0), np.full(64, 5), newest * period)
+
+    sim = _Sim()
+    plan = BenchPlan(steps_deg=(0.0, 20.0, 0.0), hold_s=1.03)  # frame 15 just before a step
+    rows = _servo_steps(sim, sim, plan, clock, clock.sleep)
+    t = np.array([float(r[0]) for r in rows])
+    assert np.all(np.diff(t) >= 0.0), np.diff(t).min()
+    path = tmp_path / "servo_steps.csv"
+    path.write_text("t_s,commanded_rad,measured_rad\n" + "".join(",".join(r) + "\n" for r in rows))
+    assert len(load_step_log(path)[0]) == len(rows)  # servo-identify takes it
+
+
 def test_records_steps_and_frames_with_the_pi_drivers(cfg, tmp_path):
     from gpiozero.pins.mock import MockFactory, MockPWMPin
 

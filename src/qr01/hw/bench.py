@@ -116,10 +116,11 @@ def _servo_steps(
     last = None
     # the bench clock minus a frame's own, at its least: the shortest delivery delay seen
     offset = math.inf
+    t_prev = -math.inf
     for deg in plan.steps_deg:
         target = math.radians(deg)
         servo.command(target)
-        start = now()
+        start = t_prev = now()
         rows.append([f"{start:.6f}", f"{target:.6f}", ""])
         while now() - start < plan.hold_s:
             frame = tof.poll()  # the loopback devices deliver the measured angle with a frame
@@ -131,6 +132,11 @@ def _servo_steps(
                 # when it arrived: a delivery held up by a busy machine bunches the samples,
                 # and the servo then looks faster than it is to servo-identify
                 t = frame.timestamp_s + offset if frame is not None else now()
+                # a frame delivered later than the shortest delay, sampled before the row
+                # ahead of it (this step's command), is stamped with that row's time: the
+                # shaft, settled at the end of a hold, has not moved since, and servo-identify
+                # needs the rows in order
+                t = t_prev = max(t, t_prev)
                 rows.append([f"{t:.6f}", f"{target:.6f}", f"{angle:.6f}"])
                 last = angle
             sleep(0.002)
