@@ -11,6 +11,8 @@ import time
 import pytest
 from conftest import LineReader, attacker_args, free_udp_port, udp_ports_of
 
+from qr01.config import load_config, override
+from qr01.config.toml_out import to_toml
 from qr01.hw.signing import write_key
 from qr01.log.summary import verdict_agreement
 
@@ -83,7 +85,12 @@ def test_serve_and_fly_land_on_a_slope(tmp_path, signed):
     extra = []
     if signed:  # both ends with one MAVLink 2 key, as qr01 fly and a provisioned PX4
         extra = ["--signing-key", str(write_key(tmp_path / "mavlink.key", bytes(range(32))))]
-    server, _ = _serve(tmp_path, mav, dev, *extra)
+    # at --speed 2 PX4's 1 s offboard-loss timeout is half a second of wall time: a fly
+    # process held up that long on a loaded machine sent the stand-in home (AUTO.RTL, once
+    # in a run of the suite at load 8); this test is about the landing, not the failsafe
+    patient = tmp_path / "patient.toml"
+    patient.write_text(to_toml(override(load_config(), autopilot={"offboard_loss_timeout_s": 5.0})))
+    server, _ = _serve(tmp_path, mav, dev, "--config", str(patient), *extra)
     try:
         fly = _fly(mav, dev, tmp_path / "fly", *extra)
         out, err = fly.communicate(timeout=300)  # a hang, not a slow machine, fails here
