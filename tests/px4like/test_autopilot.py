@@ -75,6 +75,20 @@ def test_no_disarm_in_the_air_and_land_mode_disarms(cfg):
     assert sim.odometry().position_m[2] < sim.rest_height_m() + 0.01
 
 
+def test_disarmed_it_says_landed_whatever_the_vehicle_does_as_px4(cfg):
+    """PX4's MulticopterLandDetector: ground contact, maybe landed and landed are all
+    ``!_armed || ...``. The stand-in's detector kept judging motion while disarmed, so a
+    vehicle rocking on its pads after the disarm read "not landed" to qr01 fly, whose verdict
+    then failed a good landing ("land detector: not landed in 9 of 52 samples", the e2e test
+    under load)."""
+    _, ap = _setup(cfg)
+    assert not ap.armed and ap.landed
+    rocking = (0.3, -0.2, 0.4)  # m/s and rad/s, well above LNDMC_*_VEL_MAX and LNDMC_ROT_MAX
+    for k in range(50):
+        ap.update(0.004 * k, [0.0, 0.0, 0.1], rocking, [1.0, 0.0, 0.0, 0.0], rocking)
+        assert ap.landed, k
+
+
 def test_land_detector_on_ground_contact(cfg):
     """Descending into the floor: ground contact ramps the thrust down, then 'landed'."""
     sim, ap = _setup(cfg)

@@ -13,6 +13,8 @@ Semantics follow PX4 as far as QR01 uses them:
   least 1.1 x LNDMC_Z_VEL_MAX with no vertical motion (so a slower touchdown is never
   detected, as with PX4); it declares "landed" when vertical speed, horizontal speed and
   rotation rate are below their limits and the collective thrust is low, for ``land_time_s``;
+  disarmed, it says landed whatever the vehicle does (PX4's ``MulticopterLandDetector``:
+  ``return !_armed || ...`` for ground contact, maybe landed and landed);
 - in ground contact the collective ramps down and the cascade makes no horizontal
   correction (level thrust, horizontal integrator cleared), as PX4's position controller
   (``flying_but_ground_contact``): a drifting estimate cannot tilt the vehicle on its pads;
@@ -359,6 +361,12 @@ class Autopilot:
 
     def _detect_landing(self, vel: Vec, rate: Vec, t: float) -> None:
         c = self.cfg
+        if not self.armed:
+            # PX4: disarmed is landed, so a vehicle rocking on its pads after the disarm (or
+            # a noisy estimate) never reads as airborne to the mission and the onboard verdict
+            self.landed = True
+            self._landed_since = t if self._landed_since is None else self._landed_since
+            return
         wx, wy, wz = rate
         calm = (
             abs(vel[2]) < c.land_z_vel_max_mps
