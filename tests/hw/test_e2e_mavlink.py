@@ -26,10 +26,17 @@ def _qr01(*args: str) -> list[str]:
 def _serve(out, mav_port, dev_port, *extra) -> tuple[subprocess.Popen, LineReader]:
     """``qr01 sim serve``, returned once it says it waits for a client (its model is built
     and its device key written), however long a loaded machine takes for that."""
+    # at --speed 2 PX4's 1 s offboard-loss timeout is half a second of wall time: a fly
+    # process held up that long on a loaded machine sent the stand-in home (AUTO.RTL, in
+    # runs of the suite at load 8-9); these tests are about the link, not that failsafe
+    patient = out.with_name(out.name + "-patient.toml")  # beside the run folder, not in it
+    patient.write_text(to_toml(override(load_config(), autopilot={"offboard_loss_timeout_s": 5.0})))
     server = subprocess.Popen(
         _qr01(
             "sim",
             "serve",
+            "--config",
+            str(patient),
             "--planes",
             PLANES,
             "--gear",
@@ -85,12 +92,7 @@ def test_serve_and_fly_land_on_a_slope(tmp_path, signed):
     extra = []
     if signed:  # both ends with one MAVLink 2 key, as qr01 fly and a provisioned PX4
         extra = ["--signing-key", str(write_key(tmp_path / "mavlink.key", bytes(range(32))))]
-    # at --speed 2 PX4's 1 s offboard-loss timeout is half a second of wall time: a fly
-    # process held up that long on a loaded machine sent the stand-in home (AUTO.RTL, once
-    # in a run of the suite at load 8); this test is about the landing, not the failsafe
-    patient = tmp_path / "patient.toml"
-    patient.write_text(to_toml(override(load_config(), autopilot={"offboard_loss_timeout_s": 5.0})))
-    server, _ = _serve(tmp_path, mav, dev, "--config", str(patient), *extra)
+    server, _ = _serve(tmp_path, mav, dev, *extra)
     try:
         fly = _fly(mav, dev, tmp_path / "fly", *extra)
         out, err = fly.communicate(timeout=300)  # a hang, not a slow machine, fails here
