@@ -31,6 +31,24 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def loopback_udp() -> socket.socket:
+    """A UDP socket bound to 127.0.0.1: unbound, its first ``sendto`` would bind it to every
+    interface (network programs here bind loopback only)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    return s
+
+
+def mavlink_udpout(port: int, **kwargs: Any) -> Any:
+    """pymavlink's ``udpout:127.0.0.1:PORT`` connection with its socket bound to loopback
+    (pymavlink leaves it unbound, so its first send binds every interface)."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", **kwargs)
+    conn.port.bind(("127.0.0.1", 0))
+    return conn
+
+
 class LineReader:
     """Drains a child's text pipe on a thread, so a test waits for what the child says (it is
     ready, it found PX4) instead of sleeping for a time a loaded machine may not honour."""

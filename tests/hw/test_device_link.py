@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import stat
 import time
 
 import pytest
+from conftest import loopback_udp
 
 from qr01.hw.device_link import (
     DeviceChannel,
@@ -48,7 +48,7 @@ def channel():
 
 
 def _attacker():
-    return socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    return loopback_udp()
 
 
 def test_the_key_is_this_users_alone(channel):

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import free_udp_port
+from conftest import free_udp_port, mavlink_udpout
 
 from qr01.hw.devices import HardwareError, PwmServo, VL53L5CXSource, pulse_width_s
 from qr01.ports import PositionSetpoint, RunObserver
@@ -265,12 +265,9 @@ def test_pwm_servo_on_gpiozero_mock_pins(cfg):
 def bare_px4():
     """A minimal MAVLink peer that sends PX4 heartbeats and records what it receives."""
     os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink import mavutil
 
     port = free_udp_port()
-    px4 = mavutil.mavlink_connection(
-        f"udpout:127.0.0.1:{port}", source_system=1, source_component=1
-    )
+    px4 = mavlink_udpout(port, source_system=1, source_component=1)
     yield px4, port
     px4.close()
 

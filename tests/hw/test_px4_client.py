@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import free_udp_port
+from conftest import free_udp_port, loopback_udp, mavlink_udpout
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -37,9 +37,7 @@ class Peer:
     """PX4's side: heartbeats (from any system/component asked), scripted answers."""
 
     def __init__(self, port: int, sysid: int = 1, compid: int = 1):
-        self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid
-        )
+        self.conn = mavlink_udpout(port, source_system=sysid, source_component=compid)
         self.received: list = []
         self.answer = None  # callable(msg) -> None, run for every COMMAND_LONG
         self.custom_mode = 0
@@ -155,12 +153,8 @@ def test_only_the_chosen_autopilot_counts(px4):
     # defect 7: heartbeats from another system or a ground station change nothing
     peer, link, port = px4
     _settle(link)
-    gcs = mavutil.mavlink_connection(
-        f"udpout:127.0.0.1:{port}", source_system=255, source_component=190
-    )
-    other = mavutil.mavlink_connection(
-        f"udpout:127.0.0.1:{port}", source_system=99, source_component=1
-    )
+    gcs = mavlink_udpout(port, source_system=255, source_component=190)
+    other = mavlink_udpout(port, source_system=99, source_component=1)
     try:
         for _ in range(10):
             peer.heartbeat(gcs, mav_type=M.MAV_TYPE_GCS, armed=True)
@@ -421,7 +415,6 @@ def test_a_dead_reader_thread_is_a_lost_link(px4):
 
 
 def test_devices_survive_absurdly_nested_json(cfg):
-    import socket
 
     from qr01.hw.devices import SimDevices
     from qr01.sim.device_server import DeviceServer
@@ -436,7 +429,7 @@ def test_devices_survive_absurdly_nested_json(cfg):
     servo = Servo()
     server = DeviceServer(servo, 0, n_planes=1)
     client = SimDevices(port=server.port)
-    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    attacker = loopback_udp()
     try:
         attacker.sendto(b"[" * 5000, ("127.0.0.1", server.port))
         attacker.sendto(b'{"servo_rad": ' + b"[" * 5000, ("127.0.0.1", server.port))
@@ -456,7 +449,6 @@ def test_devices_survive_absurdly_nested_json(cfg):
 def test_many_peers_on_the_udpin_port_neither_crash_nor_get_the_setpoints(px4):
     # hardening: "Set changed size during iteration" from pymavlink's peer set, and every
     # peer that sent a datagram received QR01's set-points
-    import socket
 
     import numpy as np
 
@@ -464,7 +456,7 @@ def test_many_peers_on_the_udpin_port_neither_crash_nor_get_the_setpoints(px4):
 
     peer, link, port = px4
     _settle(link)
-    others = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]
+    others = [loopback_udp() for _ in range(20)]
     try:
         for _ in range(30):
             for s in others:

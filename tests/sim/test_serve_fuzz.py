@@ -7,9 +7,9 @@ import json
 import math
 import os
 import random
-import socket
 import time
 
+from conftest import loopback_udp
 from mav_client import M, served, take_off
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -122,7 +122,7 @@ def test_fuzz_the_flying_stand_in(cfg, tmp_path):
         assert server.conn.port.getsockname()[1] > 0
         mav_addr = ("127.0.0.1", server.conn.port.getsockname()[1])
         dev_addr = ("127.0.0.1", server.devices.port)
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock = loopback_udp()
         start = time.monotonic()
         sent = n_json = 0
         i = 0

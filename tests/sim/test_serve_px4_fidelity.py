@@ -13,9 +13,8 @@ import threading
 import time
 
 import numpy as np
-from conftest import free_udp_port
+from conftest import free_udp_port, mavlink_udpout
 from mav_client import POS_YAW, Client, M, served, take_off
-from pymavlink import mavutil
 
 from qr01.px4like.autopilot import Mode
 from qr01.sim.serve import Px4SimServer
@@ -255,9 +254,7 @@ def test_a_ground_station_beside_the_companion_on_one_udpin_endpoint(cfg):
     thread = threading.Thread(target=lambda: server.run(max_time_s=300.0), daemon=True)
     thread.start()
     link = MavlinkVehicle(f"udpout:127.0.0.1:{port}", telemetry_timeout_s=0.8)
-    gcs = mavutil.mavlink_connection(
-        f"udpout:127.0.0.1:{port}", source_system=255, source_component=190
-    )
+    gcs = mavlink_udpout(port, source_system=255, source_component=190)
     try:
         gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         link.wait_for_autopilot(30.0)
