@@ -11,6 +11,8 @@ import time
 import pytest
 from conftest import LineReader, attacker_args, free_udp_port, udp_ports_of
 
+from qr01.config import load_config, override
+from qr01.config.toml_out import to_toml
 from qr01.hw.signing import write_key
 from qr01.log.summary import verdict_agreement
 
@@ -24,10 +26,17 @@ def _qr01(*args: str) -> list[str]:
 def _serve(out, mav_port, dev_port, *extra) -> tuple[subprocess.Popen, LineReader]:
     """``qr01 sim serve``, returned once it says it waits for a client (its model is built
     and its device key written), however long a loaded machine takes for that."""
+    # at --speed 2 PX4's 1 s offboard-loss timeout is half a second of wall time: a fly
+    # process held up that long on a loaded machine sent the stand-in home (AUTO.RTL, in
+    # runs of the suite at load 8-9); these tests are about the link, not that failsafe
+    patient = out.with_name(out.name + "-patient.toml")  # beside the run folder, not in it
+    patient.write_text(to_toml(override(load_config(), autopilot={"offboard_loss_timeout_s": 5.0})))
     server = subprocess.Popen(
         _qr01(
             "sim",
             "serve",
+            "--config",
+            str(patient),
             "--planes",
             PLANES,
             "--gear",

@@ -40,57 +40,12 @@ from typing import Any
 
 from qr01.campaign.scenarios import CampaignError, CampaignParams, campaign_scenario
 from qr01.config import VehicleConfig
-from qr01.sim.px4_sitl import DEVICES_PORT, MAX_INSTANCE
-from qr01.sim.px4_sitl import OFFBOARD_PORT as OFFBOARD_UDP_PORT
+from qr01.sim.px4_sitl import MAX_INSTANCE
 
 PX4_RUNS_DIR = "px4-runs"
-SIMULATOR_TCP_PORT = 4560  # PX4: 4560 + instance (px4-rc.mavlinksim), px4_bridge's constant
-#: PX4 SITL's other ports per instance (px4-rc.mavlink: GCS 18570 + N, 14580 + N; 14280 + N
-#: and 13030 + N for the other links; 14550 the GCS it sends to; 8888 uXRCE-DDS)
-PX4_OTHER_PORTS = (18570, 14580, 14280, 13030)
-PX4_FIXED_PORTS = (14550, 8888)
 #: ``--px4-keep``: which trials keep their folder.
 PX4_KEEP = ("failed", "all")
 STOP_WAIT_S = 30.0  # wall time the workers get to stop their PX4 after SIGTERM
-
-
-@dataclass(frozen=True)
-class Px4Ports:
-    """The ports of one PX4 instance's trial (all on 127.0.0.1 of the namespace).
-
-    Attributes
-    ----------
-    instance : int
-    simulator_tcp : int
-        The bridge listens; PX4's ``simulator_mavlink`` connects (4560 + N).
-    offboard_udp : int
-        PX4's onboard MAVLink link, where the mission listens (14540 + N).
-    devices_udp : int
-        The ToF sensor and servo channel of the bridge (14600 + N).
-    """
-
-    instance: int
-    simulator_tcp: int
-    offboard_udp: int
-    devices_udp: int
-
-
-def px4_ports(instance: int) -> Px4Ports:
-    """The ports of instance ``instance`` (0 .. 9).
-
-    Raises
-    ------
-    CampaignError
-        For an instance outside [0, 9].
-    """
-    if not 0 <= instance <= MAX_INSTANCE:
-        raise CampaignError(f"PX4 instance must be in [0, {MAX_INSTANCE}], got {instance}")
-    return Px4Ports(
-        instance,
-        SIMULATOR_TCP_PORT + instance,
-        OFFBOARD_UDP_PORT + instance,
-        DEVICES_PORT + instance,
-    )
 
 
 def instance_numbers(count: int, base: int | None, free: Callable[[int], bool]) -> list[int]:
@@ -541,44 +496,26 @@ def px4_ray_rows(
     """
     import ray
 
-    from qr01.campaign.runner import EXCEPTION, _trial_error
+    from qr01.campaign.runner import ray_completed
 
-    slots = ray_px4_slots()
     # the node's PX4 slots alone say how many run at once, as --px4-instances does locally
     task = ray.remote(num_cpus=0, resources={PX4_RAY_RESOURCE: 1}, max_retries=0)(
         run_px4_trial_on_node
     )
     cfg_ref, params_ref = ray.put(cfg), ray.put(params)
     where = Path(out).resolve()
-    todo = iter(indices)
-    pending: dict[Any, tuple[int, float]] = {}  # ObjectRef -> (trial, submitted at)
-    try:
-        while True:
-            while len(pending) < slots:
-                i = next(todo, None)
-                if i is None:
-                    break
-                ref = task.remote(cfg_ref, params_ref, i, setup.px4_bin, where, setup.keep)
-                pending[ref] = (i, time.perf_counter())
-            if not pending:
-                return
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                i, t0 = pending.pop(ref)
-                try:
-                    yield ray.get(ref)
-                except ray.exceptions.RayError as err:  # the task's worker or node died
-                    yield _trial_error(i, EXCEPTION, err, t0)
-    finally:
-        _cancel_gently(list(pending))
+    yield from ray_completed(
+        indices,
+        ray_px4_slots(),
+        lambda i: task.remote(cfg_ref, params_ref, i, setup.px4_bin, where, setup.keep),
+        _cancel_gently,
+    )
 
 
 def _cancel_gently(refs: list[Any]) -> None:
     """Cancel running PX4 tasks: the interrupt first, a kill after :data:`STOP_WAIT_S`."""
     import ray
 
-    if not refs:
-        return
     for ref in refs:
         ray.cancel(ref, force=False)
     _, left = ray.wait(refs, num_returns=len(refs), timeout=STOP_WAIT_S)
@@ -628,11 +565,9 @@ __all__ = [
     "PX4_KEEP",
     "PX4_RAY_RESOURCE",
     "InstancePool",
-    "Px4Ports",
     "Px4Setup",
     "instance_free",
     "instance_numbers",
-    "px4_ports",
     "px4_ray_rows",
     "px4_row",
     "px4_rows",
