@@ -32,6 +32,37 @@ class FakeClock:
         self.t += max(dt, 1e-4)
 
 
+class _SimDevices:
+    """The loopback devices as the bench sees them (devices.py API): the shaft angle arrives
+    with each 15 Hz ToF frame, frame k sampled at k / 15 s and delivered ``delay(k)`` later
+    on ``clock`` (which starts at 100 s), or only with the next one if ``k`` is ``late``."""
+
+    PERIOD_S = 1.0 / 15.0
+    measured_servo_rad = None
+
+    def __init__(self, clock: FakeClock, delay, late=frozenset()):
+        self.clock, self.delay, self.late, self.k = clock, delay, late, 0
+
+    def command(self, rad):
+        pass
+
+    def _arrived(self, k: int) -> bool:
+        now, period = self.clock.t - 100.0, self.PERIOD_S
+        held = k in self.late and now < (k + 1) * period + self.delay(k + 1)
+        return now >= k * period + self.delay(k) and not held
+
+    def poll(self):
+        from qr01.ports import ToFFrame
+
+        newest = None
+        while self._arrived(self.k):
+            newest, self.k = self.k, self.k + 1
+        if newest is None:
+            return None
+        self.measured_servo_rad = 0.01 * newest  # a shaft that moves every frame
+        return ToFFrame.from_arrays(np.full(64, 500.0), np.full(64, 5), newest * self.PERIOD_S)
+
+
 def test_a_simulated_shaft_angle_is_stamped_when_sampled_not_when_it_arrived(tmp_path):
     """The simulator samples the shaft with each 15 Hz ToF frame; a busy bench process
     receives some late, two at once. Each measured row must carry its sample's time on the
@@ -39,39 +70,17 @@ def test_a_simulated_shaft_angle_is_stamped_when_sampled_not_when_it_arrived(tmp
     1/15 s apart; stamped on arrival they bunched up and servo-identify read a servo 40 %
     faster (tests/hw/test_bench.py's sim serve test, once in CI)."""
     from qr01.hw.bench import _servo_steps
-    from qr01.ports import ToFFrame
 
-    clock = FakeClock()
-    period, delay = 1.0 / 15.0, 0.004
-    late = {5, 6, 12}  # frames delivered only with the next one (a stalled receiver)
-
-    class _Sim:  # the loopback devices: the angle arrives with each frame (devices.py API)
-        measured_servo_rad = None
-
-        def __init__(self):
-            self.k = 0
-
-        def command(self, rad):
-            pass
-
-        def poll(self):
-            newest = None
-            while clock.t - 100.0 >= self.k * period + delay and not (
-                self.k in late and clock.t - 100.0 < (self.k + 1) * period + delay
-            ):
-                newest, self.k = self.k, self.k + 1
-            if newest is None:
-                return None
-            self.measured_servo_rad = 0.01 * newest  # a shaft that moves every frame
-            return ToFFrame.from_arrays(np.full(64, 500.0), np.full(64, 5), newest * period)
-
-    sim = _Sim()
+    clock, delay = FakeClock(), 0.004
+    # frames 5, 6 and 12 are delivered only with the next one (a stalled receiver)
+    sim = _SimDevices(clock, lambda k: delay, late=frozenset({5, 6, 12}))
     rows = _servo_steps(sim, sim, BenchPlan(steps_deg=(0.0,), hold_s=1.5), clock, clock.sleep)
     t = np.array([float(r[0]) for r in rows if r[2] != ""])
     angle = np.array([float(r[2]) for r in rows if r[2] != ""])
     k = np.round(angle / 0.01)
     # every sample on its frame's time (delay 4 ms, the poll loop's 2 ms sleep): none bunched
-    assert np.allclose(t - (100.0 + k * period), delay, atol=0.003), t - (100.0 + k * period)
+    sampled = 100.0 + k * sim.PERIOD_S
+    assert np.allclose(t - sampled, delay, atol=0.003), t - sampled
 
 
 def test_step_log_times_never_decrease_when_deliveries_get_slower(tmp_path):
@@ -82,33 +91,9 @@ def test_step_log_times_never_decrease_when_deliveries_get_slower(tmp_path):
     test under load). Rows stay in time order."""
     from qr01.calibration.servo import load_step_log
     from qr01.hw.bench import _servo_steps
-    from qr01.ports import ToFFrame
 
     clock = FakeClock()
-    period = 1.0 / 15.0
-
-    def delay(k: int) -> float:  # a quiet machine first, then a busy one
-        return 0.004 if k < 12 else 0.05
-
-    class _Sim:
-        measured_servo_rad = None
-
-        def __init__(self):
-            self.k = 0
-
-        def command(self, rad):
-            pass
-
-        def poll(self):
-            newest = None
-            while clock.t - 100.0 >= self.k * period + delay(self.k):
-                newest, self.k = self.k, self.k + 1
-            if newest is None:
-                return None
-            self.measured_servo_rad = 0.01 * newest
-            return ToFFrame.from_arrays(np.full(64, 500.0), np.full(64, 5), newest * period)
-
-    sim = _Sim()
+    sim = _SimDevices(clock, lambda k: 0.004 if k < 12 else 0.05)  # quiet first, then busy
     plan = BenchPlan(steps_deg=(0.0, 20.0, 0.0), hold_s=1.03)  # frame 15 just before a step
     rows = _servo_steps(sim, sim, plan, clock, clock.sleep)
     t = np.array([float(r[0]) for r in rows])
