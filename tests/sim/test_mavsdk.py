@@ -4,7 +4,8 @@ Each test walks the flow of one of MAVSDK-Python's own examples (takeoff_and_lan
 offboard_position_ned, offboard_velocity_body, telemetry, all_params) through MAVSDK's API,
 shortened in time, and asserts where the vehicle went. The server runs in a thread at 4x real
 time; MAVSDK listens on loopback only (``udpin://127.0.0.1:PORT``) and its gRPC server on a free
-local port.
+port. That gRPC server binds every interface (``ss -ltnp`` shows ``*:PORT`` for mavsdk_server
+3.x, which has no option for its host): a limit of MAVSDK's, for the seconds a test runs.
 """
 
 from __future__ import annotations
