@@ -60,6 +60,7 @@ from qr01.sim.px4_sitl import (
     InstanceClaim,
     Log,
     Px4Launch,
+    Px4Ports,
     Px4RunError,
     claim_instance,
     console_has,
@@ -449,7 +450,7 @@ class _Session:
     bridge: Any  # Px4Bridge (imported late: it pulls in MuJoCo)
     clock: SimClock
     out: Path  # the run folder
-    instance: int
+    ports: Px4Ports  # the instance's, by PX4's rule
     dds: DdsSetup | None  # the uXRCE-DDS link, or None for MAVLink
     stop: threading.Event = field(default_factory=threading.Event)
     proc: subprocess.Popen[bytes] | None = None
@@ -460,6 +461,11 @@ class _Session:
     px4_exit: int | None = None
     agent_exit: int | None = None
     refused: str | None = None  # the device channel's refusals, if any
+
+    @property
+    def instance(self) -> int:
+        """PX4's instance number."""
+        return self.ports.instance
 
 
 @contextmanager
@@ -531,7 +537,7 @@ def _run_claimed(
         truth_hz=TRUTH_HZ,
         localization=localization,
     )
-    s = _Session(launch, bridge, SimClock(lambda: bridge.sim.time_s), out, instance, dds)
+    s = _Session(launch, bridge, SimClock(lambda: bridge.sim.time_s), out, ports, dds)
     with _signals_set(s.stop):
         try:
             _start_processes(s, log)
@@ -585,7 +591,7 @@ def _start_mission(
         cfg,
         scenario.planes,
         scenario.seed,
-        f"udpin:127.0.0.1:{px4_ports(s.instance).offboard_udp}",
+        f"udpin:127.0.0.1:{s.ports.offboard_udp}",
         devices.port,
         s.out / "fly",
         lambda: console_has(launch.console_log, READY_TEXT),
@@ -660,7 +666,7 @@ def _px4_summary(s: _Session, px4_bin: Path | None, airframe: str) -> dict[str, 
         "airframe": airframe if started else None,
         "instance": instance if started else None,
         "sim_port": s.bridge.port,
-        "offboard_port": px4_ports(instance).offboard_udp if started else None,
+        "offboard_port": s.ports.offboard_udp if started else None,
         "exit": s.px4_exit,
         "exited_by_itself": s.px4_gone is not None,
         "ended": s.ended,
