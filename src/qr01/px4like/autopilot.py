@@ -365,7 +365,6 @@ class Autopilot:
             # PX4: disarmed is landed, so a vehicle rocking on its pads after the disarm (or
             # a noisy estimate) never reads as airborne to the mission and the onboard verdict
             self.landed = True
-            self._landed_since = t if self._landed_since is None else self._landed_since
             return
         wx, wy, wz = rate
         calm = (
