@@ -186,10 +186,10 @@ def px4_setup_from_args(args: argparse.Namespace) -> Px4Setup | None:
     from qr01.campaign.px4 import Px4Setup, instance_free, instance_numbers
     from qr01.sim.px4_sitl import Px4RunError, check_loopback_only, resolve_px4_bin
 
-    if not _check_px4_flags(args):
+    count = _px4_instances(args)
+    if count is None:
         return None
     keep = args.px4_keep or "failed"
-    count = 1 if args.px4_instances is None else args.px4_instances
     if args.ray is not None:
         return _px4_on_ray(args, count, keep)
     try:
@@ -201,8 +201,9 @@ def px4_setup_from_args(args: argparse.Namespace) -> Px4Setup | None:
     return Px4Setup(px4_bin, tuple(instances), keep=keep)
 
 
-def _check_px4_flags(args: argparse.Namespace) -> bool:
-    """Whether ``--px4`` is given, once its flags fit together (before anything connects).
+def _px4_instances(args: argparse.Namespace) -> int | None:
+    """How many PX4 instances fly at once (``--px4-instances``, default 1), once the
+    ``--px4`` flags fit together (before anything connects); None without ``--px4``.
 
     Raises
     ------
@@ -223,11 +224,12 @@ def _check_px4_flags(args: argparse.Namespace) -> bool:
         given = [flag for flag, v in extra.items() if v is not None]
         if given:
             raise CampaignError(f"{', '.join(given)} needs --px4")
-        return False
+        return None
     if args.workers is not None:
         raise CampaignError("--workers and --px4 cannot be combined: use --px4-instances K")
+    count = 1 if args.px4_instances is None else args.px4_instances
     if args.ray is None:
-        return True
+        return count  # instance_numbers checks it against the free instances
     if args.px4_instance_base is not None:
         raise CampaignError(
             "--px4-instance-base needs local workers: on Ray each trial claims the lowest "
@@ -238,10 +240,9 @@ def _check_px4_flags(args: argparse.Namespace) -> bool:
             f"--px4-instances with --ray {args.ray}: each node's qr01_px4 resource says how "
             "many PX4 instances it flies at once (ray start --resources '{\"qr01_px4\": K}')"
         )
-    count = 1 if args.px4_instances is None else args.px4_instances
     if not 1 <= count <= MAX_INSTANCE + 1:
         raise CampaignError(f"--px4-instances must be in [1, {MAX_INSTANCE + 1}], got {count}")
-    return True
+    return count
 
 
 def _px4_on_ray(args: argparse.Namespace, count: int, keep: str) -> Px4Setup:
@@ -250,7 +251,7 @@ def _px4_on_ray(args: argparse.Namespace, count: int, keep: str) -> Px4Setup:
     can know (all of it for ``--ray local``, whose PX4s run here)."""
     from qr01.campaign.px4 import Px4Setup
     from qr01.campaign.runner import RAY_LOCAL
-    from qr01.sim.px4_sitl import Px4RunError, check_loopback_only, resolve_px4_bin
+    from qr01.sim.px4_sitl import PX4_BIN_ENV, Px4RunError, check_loopback_only, resolve_px4_bin
 
     local = args.ray == RAY_LOCAL
     try:
@@ -258,7 +259,7 @@ def _px4_on_ray(args: argparse.Namespace, count: int, keep: str) -> Px4Setup:
             px4_bin = resolve_px4_bin(args.px4_bin)
             check_loopback_only(False)
         else:  # the nodes' path: they check it
-            px4_bin = Path(args.px4_bin or os.environ.get("QR01_PX4_BIN", "")).expanduser()
+            px4_bin = Path(args.px4_bin or os.environ.get(PX4_BIN_ENV, "")).expanduser()
             if not str(px4_bin) or str(px4_bin) == ".":
                 raise Px4RunError("--px4 --ray: give --px4-bin PATH (the nodes' PX4 binary)")
     except Px4RunError as err:
