@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -189,9 +190,12 @@ def check_finite(name: str, value: float, lo: float, hi: float) -> None:
         raise ValueError(f"{name} must be in [{lo:g}, {hi:g}], got {value}")
 
 
-def finish_run(args: argparse.Namespace, result: Any, out: Any) -> int:
+def finish_run(args: argparse.Namespace, result: Any, out: Any, came: Sequence[int] = ()) -> int:
     """Write the run folder, print the table (or the JSON summary) and give the exit status:
-    0 all landings right, 1 a landing failed or the run was aborted, 130 interrupted."""
+    0 all landings right, 1 a landing failed or the run was aborted, 130 interrupted.
+    ``came``: the signals the caller's :func:`~qr01.ports.signals_deferred` holds (read at
+    the end, so one that comes while the table prints counts too); any turns 0 or 1 into
+    130, as a signal during the writing does."""
     from rich.console import Console as StdoutConsole
 
     from qr01.log.run_folder import sim_extras, write_error, write_run
@@ -217,10 +221,12 @@ def finish_run(args: argparse.Namespace, result: Any, out: Any) -> int:
         )
     if result.aborted:
         console.print(f"[red]aborted:[/red] {escape(result.aborted)}", highlight=False)
-        return EXIT_FAILED
-    if result.interrupted or late:
+        status = EXIT_FAILED
+    elif result.interrupted or late:
         return EXIT_INTERRUPTED
-    return EXIT_OK if result.success else EXIT_FAILED
+    else:
+        status = EXIT_OK if result.success else EXIT_FAILED
+    return EXIT_INTERRUPTED if came else status
 
 
 def results_table(result: Any) -> Any:

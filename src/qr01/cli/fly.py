@@ -12,7 +12,6 @@ from typing import Any
 from qr01.cli.common import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
-    EXIT_INTERRUPTED,
     EXIT_OK,
     add_planes_flags,
     console,
@@ -333,8 +332,7 @@ def _fly(
             _close(tof, servo)
         if camera is not None:
             result.localization = {"mode": "camera"} | camera.summary()
-        status = finish_run(args, result, out)
-    return EXIT_INTERRUPTED if came and status in (EXIT_OK, EXIT_FAILED) else status
+        return finish_run(args, result, out, came)
 
 
 def _bench_plan(args: argparse.Namespace) -> Any:

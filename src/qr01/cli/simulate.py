@@ -6,9 +6,6 @@ import argparse
 from pathlib import Path
 
 from qr01.cli.common import (
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
     add_gear_flag,
     add_planes_flags,
     check_finite,
@@ -182,5 +179,4 @@ def run(args: argparse.Namespace, cfg: VehicleConfig) -> int:
                 )
             except (LocalizationError, RenderError) as err:  # vision-render's map or GL context
                 return error(str(err))
-        status = finish_run(args, result, out)
-    return EXIT_INTERRUPTED if came and status in (EXIT_OK, EXIT_FAILED) else status
+        return finish_run(args, result, out, came)
